@@ -142,3 +142,28 @@ def test_divergence_stops_with_a_message_and_keeps_the_log(tmp_path):
     assert summary["variants"]["advance"]["status"] == "diverged"
     log = read_parquet(folder / "log.parquet")
     assert 0 < log["time"][-1] < 0.21 and np.all(np.isfinite(log["plant.rotor_speed.0"]))
+
+
+def test_sim_attitude_step_flies_the_sitl_loop_and_writes_figures(tmp_path):
+    """`mauv sim attitude-step`: the Fig. 9.8 ramp-step in SITL, figures + metrics in the run folder.
+
+    With the calibrated IMU the segmented controller must meet issue 4's ramp-step targets
+    (settling within 2° in ≤ 1.5 s, overshoot ≤ 5 %), measured on the true attitude."""
+    result = runner.invoke(app, ["sim", "attitude-step", "--imu-calibrated", "--out", str(tmp_path / "runs")])
+    assert result.exit_code == 0, result.output
+    (folder,) = (tmp_path / "runs").iterdir()
+    summary = json.loads((folder / "summary.json").read_text())
+    assert summary["controller"] == "segmented"
+    assert {p.split("/")[-1] for p in summary["figures"]} >= {"attitude.png", "rates.png", "rotors.png"}
+    assert all((folder / p).stat().st_size > 10_000 for p in summary["figures"])
+    m = summary["metrics"]
+    assert m["settle_s"] is not None and m["settle_s"] <= 1.5
+    assert m["overshoot_pct"] <= 5.0
+    log = read_parquet(folder / "log.parquet")
+    assert any(c.startswith("guidance.attitude_setpoint") for c in log) and any(c.startswith("ekf.attitude") for c in log)
+
+
+def test_sim_closed_loop_rejects_an_unknown_controller(tmp_path):
+    result = runner.invoke(app, ["sim", "attitude-step", "--controller", "bogus", "--out", str(tmp_path)])
+    assert result.exit_code != 0
+    assert "bogus" in result.output and "segmented" in result.output

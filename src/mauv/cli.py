@@ -38,18 +38,28 @@ def sim(
     design: Annotated[Optional[str], typer.Option(help="Design name or .toml file; overrides the scenario's.")] = None,
     out: Annotated[Path, typer.Option(help="Folder under which the run folder is created.")] = Path("runs"),
     seed: Annotated[int, typer.Option(help="PRNG seed (same seed, bit-identical run).")] = 0,
+    controller: Annotated[str, typer.Option(help="Closed-loop scenarios: segmented, full, model_based or px4 (joystick scenarios fly the manual mode).")] = "segmented",
+    suite: Annotated[str, typer.Option(help="Closed-loop scenarios: sensor preset (consumer, tactical) or .toml file.")] = "consumer",
+    imu_calibrated: Annotated[bool, typer.Option("--imu-calibrated", help="Closed-loop scenarios: IMU turn-on errors reduced to post-calibration residuals.")] = False,
 ) -> None:
-    """Run an open-water scenario and write a run folder: summary.json, log Parquet, PNG figures.
+    """Run a scenario and write a run folder: summary.json, log Parquet, PNG figures.
 
-    Scenarios: 'step' — throttle step in surge with and without the advance-velocity effect
-    (thesis Fig. 6.3); 'bangbang' — bang-bang commands in surge, roll, pitch and yaw (Fig. 6.6);
-    or your own TOML scenario / CSV table (columns t_s and throttle_0… or surge, roll, pitch, yaw).
+    Open-water throttle scenarios: 'step' — throttle step in surge with and without the
+    advance-velocity effect (thesis Fig. 6.3); 'bangbang' — bang-bang commands in surge, roll, pitch
+    and yaw (Fig. 6.6); or your own TOML scenario / CSV table (columns t_s and throttle_0… or surge,
+    roll, pitch, yaw). Closed-loop (SITL: noisy sensors → estimators → controller → plant):
+    'attitude-step' — 180° yaw + 45° pitch ramp-step (Fig. 9.8); 'attitude-mixed' (Fig. 9.10);
+    'joystick-yaw' (Fig. 9.9) and 'joystick-mixed' in the manual mode.
     """
     from mauv.io.run_folder import write_sim_run
+    from mauv.io.sitl_run import SITL_SCENARIOS
     from mauv.sim import scenario as scenarios
     from mauv.sim.runner import SimulationDiverged
 
     enable_compilation_cache()
+    if scenario in SITL_SCENARIOS:
+        _sim_closed_loop(scenario, design or "r1", suite, controller, imu_calibrated, out, seed)
+        return
     try:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
@@ -84,6 +94,47 @@ def sim(
     console.print(f"wall time {wall:.2f} s (incl. compilation); written to {folder}")
     if diverged:
         raise typer.Exit(3)
+
+
+def _sim_closed_loop(scenario: str, design: str, suite: str, controller: str, imu_calibrated: bool, out: Path,
+                     seed: int) -> None:
+    from mauv.io.sitl_run import run_sitl_scenario, sitl_schedule, write_sitl_run
+    from mauv.sim.runner import SimulationDiverged
+
+    console.print(f"[bold]mauv sim[/] {scenario}: design {design}, suite {suite}"
+                  f"{' (calibrated IMU)' if imu_calibrated else ''}, controller {controller}")
+    start = time.perf_counter()
+    try:
+        with console.status("compiling and running the SITL loop…"):
+            result, sched, metrics, flown = run_sitl_scenario(scenario, design=design, suite=suite, controller=controller,
+                                                               seed=seed, imu_calibrated=imu_calibrated)
+    except (ValueError, ConfigError) as exc:
+        fail(str(exc))
+    except SimulationDiverged as exc:
+        folder = write_sitl_run(scenario, exc.result, sitl_schedule(scenario), {"diverged": str(exc)}, out,
+                                design=design, suite=suite, controller=controller, seed=seed,
+                                wall_s=time.perf_counter() - start)
+        err.print(f"[bold red]diverged[/]: {escape(str(exc))}\nlog so far written to {folder}", highlight=False)
+        raise typer.Exit(3)
+    wall = time.perf_counter() - start
+    folder = write_sitl_run(scenario, result, sched, metrics, out, design=design, suite=suite, controller=flown,
+                            seed=seed, wall_s=wall)
+    table = Table(title=f"{scenario}, {flown} — {folder}")
+    table.add_column("metric")
+    table.add_column("value", justify="right")
+    if "rate_rms_norm_deg_s" in metrics:
+        table.add_row("rate tracking RMS (deg/s)", f"{metrics['rate_rms_norm_deg_s']:.1f}")
+        for axis, v in metrics["rate_rms_deg_s"].items():
+            table.add_row(f"  {axis}", f"{v:.1f}")
+    else:
+        settle = metrics["settle_s"]
+        table.add_row("settling to 2° (s, worst step)", "not settled" if settle is None else f"{settle:.2f}")
+        table.add_row("overshoot (%)", f"{metrics['overshoot_pct']:.1f}")
+        table.add_row("attitude RMS (deg)", f"{metrics['attitude_rms_deg']:.1f}")
+        table.add_row("energy (J)", f"{metrics['energy_j']:.1f}")
+        table.add_row("motor reversals per s", f"{metrics['reversals_per_s']:.1f}")
+    console.print(table)
+    console.print(f"wall time {wall:.2f} s (incl. compilation); figures in {folder / 'figures'}")
 
 
 @design_app.command("list")

@@ -56,14 +56,14 @@ def _series(result: SimResult, spec):
     return out
 
 
-def write_figures(results: dict[str, SimResult], folder: Path, title: str) -> list[Path]:
-    """One PNG per entry of :data:`PANELS`; several variants are overlaid (solid, dashed, …)."""
+def write_figures(results: dict[str, SimResult], folder: Path, title: str, panels: dict | None = None) -> list[Path]:
+    """One PNG per entry of ``panels`` (default :data:`PANELS`); several variants are overlaid (solid, dashed, …)."""
     folder.mkdir(parents=True, exist_ok=True)
     styles = ["-", "--", ":", "-."]
     paths = []
-    for name, panels in PANELS.items():
-        fig, axes = plt.subplots(len(panels), 1, figsize=(9, 2.6 * len(panels)), sharex=True, squeeze=False)
-        for ax, (panel_title, unit, spec) in zip(axes[:, 0], panels):
+    for name, figure_panels in (PANELS if panels is None else panels).items():
+        fig, axes = plt.subplots(len(figure_panels), 1, figsize=(9, 2.6 * len(figure_panels)), sharex=True, squeeze=False)
+        for ax, (panel_title, unit, spec) in zip(axes[:, 0], figure_panels):
             for style, (variant, result) in zip(styles, results.items()):
                 for color, (values, legend) in enumerate(_series(result, spec)):
                     label = legend if len(results) == 1 else f"{legend} ({variant})"

@@ -148,7 +148,19 @@ SITL_SOURCES = {
 }
 
 
-def sitl_system(vehicle, suite, ctrl, controller: str = "segmented", setpoints: SetpointSchedule | None = None):
+#: Estimator outputs a guidance block may read (its inputs by name; never the plant's state).
+GUIDANCE_SOURCES = {
+    "position": "nav.position",
+    "position_std": "nav.position_std",
+    "velocity": "nav.velocity",
+    "attitude": "ekf.attitude",
+    "rates": "ekf.rates",
+}
+
+
+def sitl_system(vehicle, suite, ctrl, controller: str = "segmented", setpoints: SetpointSchedule | None = None, *,
+                plant: Block | None = None, plant_params: Any = None, guidance: Block | None = None,
+                guidance_params: Any = None):
     """The SITL :class:`~mauv.sim.system.System` and its parameters (all blocks, plant included).
 
     ``vehicle``: the PLANT's :class:`~mauv.vehicle.params.VehicleParams` (may differ from the
@@ -157,6 +169,12 @@ def sitl_system(vehicle, suite, ctrl, controller: str = "segmented", setpoints: 
     :class:`~mauv.control.config.ControllerSet`; ``controller``: a key of :data:`CONTROLLERS`;
     ``setpoints``: the guidance schedule (default: hold level, zero sticks). The estimators use
     the controller's nominal vehicle model (``ctrl.vehicle``), never the plant's.
+
+    Missions swap two blocks: ``plant`` (a block named "plant" with the :class:`PlantBlock`
+    inputs and outputs, e.g. the world-aware plant, with its ``plant_params``; default the
+    open-water plant with ``vehicle``) and ``guidance`` (a block named "guidance" with the
+    :class:`SetpointSource` outputs, with ``guidance_params``; default the ``setpoints`` schedule).
+    Its ``wrench`` output feeds the plant's external wrench.
     """
     from mauv.control.modes import controller_system
     from mauv.estimation.attitude import AttitudeEKF, attitude_connections, suite_attitude_params
@@ -184,12 +202,21 @@ def sitl_system(vehicle, suite, ctrl, controller: str = "segmented", setpoints: 
                                position="position" if use_position else None),
         **ctrl_conn,
     }
-    system = System([SetpointSource("guidance"), PlantBlock("plant", rate_hz=PLANT_RATE_HZ), *sensors, ekf, nav,
-                     *ctrl_blocks], connections, 1.0 / PLANT_RATE_HZ)
-    if setpoints is None:
-        setpoints = SetpointSchedule(times=np.array([0.0, 1.0]), euler=np.zeros((2, 3)), surge=np.zeros(2),
-                                     stick=np.zeros((2, 4)))
-    params = {"guidance": setpoints, "plant": vehicle, **params,
+    if plant is None:
+        plant, plant_params = PlantBlock("plant", rate_hz=PLANT_RATE_HZ), vehicle
+    if guidance is None:
+        guidance = SetpointSource("guidance")
+        guidance_params = setpoints if setpoints is not None else SetpointSchedule(
+            times=np.array([0.0, 1.0]), euler=np.zeros((2, 3)), surge=np.zeros(2), stick=np.zeros((2, 4)))
+    if (plant.name, guidance.name) != ("plant", "guidance"):
+        raise ValueError(f"the plant and guidance blocks must be named 'plant' and 'guidance', got "
+                         f"{plant.name!r} and {guidance.name!r}")
+    unknown = [name for name in guidance.inputs if name not in GUIDANCE_SOURCES]
+    if unknown:
+        raise ValueError(f"guidance inputs {unknown}: the SITL offers {', '.join(GUIDANCE_SOURCES)}")
+    connections.update({f"guidance.{name}": GUIDANCE_SOURCES[name] for name in guidance.inputs})
+    system = System([guidance, plant, *sensors, ekf, nav, *ctrl_blocks], connections, 1.0 / PLANT_RATE_HZ)
+    params = {"guidance": guidance_params, "plant": plant_params, **params,
               "ekf": suite_attitude_params(suite),
               "nav": suite_velocity_params(suite, ctrl.vehicle, VelocityTuning()),
               **ctrl_params}
