@@ -1,0 +1,394 @@
+"""Guidance along a pipe-network reference: line-of-sight attitude and surge set-points (issue 5).
+
+:class:`GuidanceBlock` (named ``guidance`` in the mission system) reads the ESTIMATED pose only —
+``position`` (3, NED m: ``nav.position``), ``attitude`` (4, body→NED: ``ekf.attitude``),
+``velocity`` (3, body m/s: ``nav.velocity``) — and follows a :class:`~mauv.mission.reference.Reference`.
+It feeds the controllers' external mode (``guidance.attitude_setpoint``, ``guidance.surge_setpoint``,
+see :mod:`mauv.control.modes`). The vehicle is underactuated (surge + roll/pitch/yaw torques, no
+sway or heave force), so cross-track errors are corrected by pointing the hull: pitch and yaw.
+
+Law, per update (period h = 1/rate_hz):
+
+1. **Projection** (monotone, windowed). The estimate p is projected on the reference polyline
+   segments [j, j+1] for j in a window of W samples starting at the current segment k; the
+   projection may not move backwards (j ≥ k, and on segment k not below the current fraction)
+   and not beyond the next **stop** sample that has not been released. Out and back legs run
+   along the same pipe, but the return samples lie beyond the target stop, so progress never
+   jumps to the other leg. An estimate farther than ``reject_distance`` across the reference
+   (e.g. before the first position fix) is ignored: progress held, surge 0, heading along the
+   tangent. The cross-track error is clamped to the centred radial clearance (wall radius − hull
+   radius): the hull cannot be farther off-centre, so a larger estimate is estimation error and
+   must not command a steep dive or turn.
+2. **Line of sight** (Fossen, *Handbook of Marine Craft Hydrodynamics and Motion Control*, 2011,
+   §10.3.2, lookahead-based LOS, here in 3-D): with p_r, t the reference point and tangent, the
+   cross-track error e = (p − p_r) − ((p − p_r)·t) t ⟂ t (optionally low-passed, ``los_filter``)
+   and an optional integral σ (ILOS, Børhaug et al. 2008; σ̇ = (|v|/Δ) e, projected ⟂ t, clamped), the
+   desired direction of motion is m = (Δ t − e − k_i σ)/‖·‖: it aims at the centerline point Δ
+   ahead, at the angle atan(‖e‖/Δ) from the tangent (t read ``attitude_lead`` seconds of travel
+   ahead, so the lagging attitude loop turns into a bend on time). The desired body x axis is
+   ``heading_sign``·m (reverse travel points the stern along m). The attitude set-point has
+   that x axis and zero roll (body y horizontal: y ∝ ẑ_NED × x); within 60° of the vertical the
+   y axis blends continuously into the previous set-point's y (parallel transport), so vertical
+   pipes have a defined roll.
+3. **Speed** (thesis §5.3.1: "prioritise the concentric path and penalise surge motion when out of
+   alignment … motion speed reduction as the vehicle deviates away from the concentric centre"):
+   v = v_ref(s) · [f_min + (1 − f_min) · f_r · f_α] with f_r = max(0, 1 − (‖e_slow‖/c)²), e_slow
+   the cross-track error low-passed with ``slowdown_filter`` (the eccentricity changes slowly,
+   estimation noise does not), c the centred radial clearance (local wall radius − hull radius),
+   and f_α = max(0, 1 − (α/α_max)²),
+   α the angle between the estimated body x axis and the desired one. Near a stop the along-track
+   distance d to it sets a floor min(v_creep, k_hold d) (so the vehicle arrives instead of
+   approaching asymptotically) and, past it, a hold k_hold d < 0 (backs up onto the stop point).
+   ``surge_setpoint`` = heading_sign · v.
+4. **Stops**: when the projection sits at a stop with |d| < ``stop_tolerance`` and the estimated
+   surge speed below ``stop_speed``, the block turns in place: surge 0, attitude set-point the
+   heading after the stop, until the attitude error is below ``stop_attitude_tol``; then the stop
+   is released. The last sample's stop ends the mission (``done`` = 1, ``phase`` = 2).
+
+All in ``jax.numpy``, no Python control flow on traced values (jit/vmap safe).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mauv.core import quaternion as quat
+from mauv.core.block import Block
+from mauv.core.pytree import pytree_dataclass
+
+Array = Any
+
+_DOWN = jnp.asarray([0.0, 0.0, 1.0])
+_SHAPES = {"position": (3,), "attitude": (4,), "velocity": (3,)}
+
+
+@pytree_dataclass
+class GuidanceParams:
+    """Reference and gains of :class:`GuidanceBlock` (SI units).
+
+    ``reference``: :class:`~mauv.mission.reference.Reference`; ``lookahead`` Δ (m) and
+    ``reverse_lookahead`` (m, on reverse legs; default: the same);
+    ``integral_gain`` k_i (dimensionless: σ̇ = (|v|/Δ) e, so the integral acts at k_i times the
+    LOS loop's bandwidth |v|/Δ) and ``integral_limit`` (m, clamp of k_i σ); ``hull_radius`` (m);
+    ``min_speed_factor`` f_min; ``align_angle`` α_max (rad); ``creep_speed`` (m/s); ``hold_gain``
+    k_hold (1/s); ``stop_tolerance`` (m); ``stop_speed`` (m/s); ``stop_attitude_tol`` (rad);
+    ``attitude_lead`` / ``speed_lead`` (s: the tangent and the speed profile are read this many
+    seconds of travel ahead, ≈ the attitude and surge loops' time constants, so the lagging loops
+    turn into a bend and slow for a stop on time); ``reject_distance`` (m: an estimate farther
+    across the reference is ignored); ``los_filter`` / ``slowdown_filter`` (s: time constants of
+    first-order low-passes of the cross-track error fed to the LOS law and to the off-centre
+    slow-down; the eccentricity that the slow-down penalises changes slowly, the estimate's noise
+    does not); ``cross_track_damping`` T_d (s: the LOS law steers on e + T_d ė_⟂, ė_⟂ the
+    estimated lateral velocity R(q̂)v̂ ⟂ t — damping for a hull whose course lags its heading and
+    which the pipe pushes off-centre); ``dt`` (s, the block period).
+    """
+
+    reference: Any
+    lookahead: Array
+    reverse_lookahead: Array
+    integral_gain: Array
+    integral_limit: Array
+    hull_radius: Array
+    min_speed_factor: Array
+    align_angle: Array
+    creep_speed: Array
+    hold_gain: Array
+    stop_tolerance: Array
+    stop_speed: Array
+    stop_attitude_tol: Array
+    attitude_lead: Array
+    speed_lead: Array
+    reject_distance: Array
+    los_filter: Array
+    slowdown_filter: Array
+    cross_track_damping: Array
+    dt: Array
+
+
+def guidance_params(reference, *, hull_radius: float, rate_hz: float = 50.0, lookahead: float = 0.1,
+                    reverse_lookahead: float | None = None,
+                    integral_gain: float = 0.2, integral_limit: float = 0.01, min_speed_factor: float = 0.5,
+                    align_angle_deg: float = 30.0, creep_speed: float = 0.03, hold_gain: float = 1.0,
+                    stop_tolerance: float = 0.01, stop_speed: float = 0.01,
+                    stop_attitude_tol_deg: float = 2.0, attitude_lead: float = 0.18,
+                    speed_lead: float = 0.5, reject_distance: float = 0.15, los_filter: float = 0.0,
+                    slowdown_filter: float = 1.0, cross_track_damping: float = 0.0) -> GuidanceParams:
+    """:class:`GuidanceParams` with the documented defaults; every value checked (ValueError names it)."""
+    reverse_lookahead = lookahead if reverse_lookahead is None else reverse_lookahead
+    values = dict(hull_radius=hull_radius, rate_hz=rate_hz, lookahead=lookahead, reverse_lookahead=reverse_lookahead,
+                  integral_limit=integral_limit,
+                  align_angle_deg=align_angle_deg, creep_speed=creep_speed, hold_gain=hold_gain,
+                  stop_tolerance=stop_tolerance, stop_speed=stop_speed, stop_attitude_tol_deg=stop_attitude_tol_deg,
+                  reject_distance=reject_distance)
+    for key, value in values.items():
+        if not (np.isfinite(value) and value > 0):
+            raise ValueError(f"guidance: {key} = {value}: must be a finite number > 0")
+    for key, value in (("integral_gain", integral_gain), ("attitude_lead", attitude_lead), ("speed_lead", speed_lead),
+                       ("los_filter", los_filter), ("slowdown_filter", slowdown_filter),
+                       ("cross_track_damping", cross_track_damping)):
+        if not (np.isfinite(value) and value >= 0):
+            raise ValueError(f"guidance: {key} = {value}: must be a finite number ≥ 0")
+    if not 0.0 <= min_speed_factor <= 1.0:
+        raise ValueError(f"guidance: min_speed_factor = {min_speed_factor}: allowed 0 … 1")
+    f = lambda x: np.asarray(float(x))  # noqa: E731
+    return GuidanceParams(reference=reference, lookahead=f(lookahead), reverse_lookahead=f(reverse_lookahead),
+                          integral_gain=f(integral_gain),
+                          integral_limit=f(integral_limit), hull_radius=f(hull_radius),
+                          min_speed_factor=f(min_speed_factor), align_angle=f(np.radians(align_angle_deg)),
+                          creep_speed=f(creep_speed), hold_gain=f(hold_gain), stop_tolerance=f(stop_tolerance),
+                          stop_speed=f(stop_speed), stop_attitude_tol=f(np.radians(stop_attitude_tol_deg)),
+                          attitude_lead=f(attitude_lead), speed_lead=f(speed_lead),
+                          reject_distance=f(reject_distance), los_filter=f(los_filter),
+                          slowdown_filter=f(slowdown_filter), cross_track_damping=f(cross_track_damping),
+                          dt=f(1.0 / rate_hz))
+
+
+@pytree_dataclass
+class GuidanceState:
+    """``k`` segment index, ``frac`` position in it (0…1), ``released`` last released stop (−1: none),
+    ``turning`` (0/1), ``done`` (0/1), ``y_prev`` (3) last set-point's body y axis, ``sigma`` (3) LOS integral (m·s),
+    ``e_los`` / ``e_slow`` (3) the cross-track error low-passed for the LOS law and for the slow-down (m)."""
+
+    k: Array
+    frac: Array
+    released: Array
+    turning: Array
+    done: Array
+    y_prev: Array
+    sigma: Array
+    e_los: Array
+    e_slow: Array
+
+
+def _normalize(v, fallback):
+    n = jnp.linalg.norm(v)
+    return jnp.where(n > 1e-12, v / jnp.where(n > 1e-12, n, 1.0), fallback)
+
+
+def quaternion_from_axes(x, y, z):
+    """Unit quaternion [w, x, y, z] of the body→NED matrix with columns x, y, z (Shepperd's method)."""
+    m = jnp.stack([x, y, z], axis=1)
+    tr = m[0, 0] + m[1, 1] + m[2, 2]
+    cands = jnp.stack([
+        jnp.stack([1 + tr, m[2, 1] - m[1, 2], m[0, 2] - m[2, 0], m[1, 0] - m[0, 1]]),
+        jnp.stack([m[2, 1] - m[1, 2], 1 + m[0, 0] - m[1, 1] - m[2, 2], m[0, 1] + m[1, 0], m[0, 2] + m[2, 0]]),
+        jnp.stack([m[0, 2] - m[2, 0], m[0, 1] + m[1, 0], 1 - m[0, 0] + m[1, 1] - m[2, 2], m[1, 2] + m[2, 1]]),
+        jnp.stack([m[1, 0] - m[0, 1], m[0, 2] + m[2, 0], m[1, 2] + m[2, 1], 1 - m[0, 0] - m[1, 1] + m[2, 2]]),
+    ])
+    i = jnp.argmax(jnp.stack([tr, m[0, 0], m[1, 1], m[2, 2]]))
+    q = cands[i]
+    q = q / jnp.linalg.norm(q)
+    return q * jnp.where(q[0] < 0, -1.0, 1.0)
+
+
+def level_attitude(x_d, y_prev):
+    """Set-point with body x = ``x_d`` and zero roll (y horizontal), blended to ``y_prev`` near vertical.
+
+    Returns (q (4,), y (3,)). Weight of the zero-roll axis w = min(1, ‖ẑ × x‖ / sin 30°).
+    """
+    y_level = jnp.cross(_DOWN, x_d)
+    s = jnp.linalg.norm(y_level)
+    w = jnp.clip(s / 0.5, 0.0, 1.0)
+    y_level = y_level / jnp.where(s > 1e-12, s, 1.0)
+    y_tr = y_prev - jnp.dot(y_prev, x_d) * x_d
+    y_tr = _normalize(y_tr, _normalize(jnp.cross(x_d, jnp.asarray([1.0, 0.0, 0.0])), jnp.asarray([0.0, 1.0, 0.0])))
+    y = _normalize(w * y_level + (1.0 - w) * y_tr, y_tr)
+    z = jnp.cross(x_d, y)
+    return quaternion_from_axes(x_d, y, z), y
+
+
+def _lerp(a, b, t):
+    return a + t * (b - a)
+
+
+def guidance_step(params: GuidanceParams, state: GuidanceState, position, attitude, velocity, window: int):
+    """One guidance update (module docstring). Returns (state, outputs dict)."""
+    ref = jax.tree_util.tree_map(jnp.asarray, params.reference)
+    rows = ref.s.shape[0]
+    n_last = ref.n - 1
+    p = jnp.where(jnp.isfinite(position), position, ref.position[state.k])
+    qn = jnp.linalg.norm(attitude)
+    q = jnp.where(jnp.all(jnp.isfinite(attitude)) & (qn > 1e-9), attitude / jnp.where(qn > 1e-9, qn, 1.0),
+                  jnp.asarray([1.0, 0.0, 0.0, 0.0]))
+    u = jnp.where(jnp.isfinite(velocity[0]), velocity[0], 0.0)
+
+    # 1. windowed monotone projection, gated at the next unreleased stop
+    stop_lim = ref.next_stop[jnp.clip(state.released + 1, 0, rows - 1)]
+    idx = state.k + jnp.arange(window)
+    j = jnp.minimum(idx, stop_lim)
+    j1 = jnp.minimum(j + 1, rows - 1)
+    p0, p1 = ref.position[j], ref.position[j1]
+    d = p1 - p0
+    l2 = jnp.sum(d * d, axis=1)
+    lam = jnp.clip(jnp.sum((p - p0) * d, axis=1) / jnp.where(l2 > 1e-18, l2, 1.0), 0.0, 1.0)
+    lam = jnp.where(l2 > 1e-18, lam, 0.0)
+    lam = jnp.where(idx == state.k, jnp.maximum(lam, state.frac), lam)
+    lam = jnp.where(j == stop_lim, 0.0, lam)
+    dist2 = jnp.sum((p0 + lam[:, None] * d - p) ** 2, axis=1)
+    best = jnp.argmin(dist2)
+    jb, lb = j[best], lam[best]
+    # an estimate farther than ``reject_distance`` across the reference cannot be inside the pipe
+    # (e.g. before the first position fix): hold the progress, steer along the tangent, no surge
+    t_c = _normalize(_lerp(ref.tangent[jb], ref.tangent[j1[best]], lb), ref.tangent[jb])
+    e_c = p - (p0[best] + lb * d[best])
+    lateral = e_c - jnp.dot(e_c, t_c) * t_c
+    valid = jnp.sum(lateral * lateral) <= params.reject_distance ** 2
+    jb, lb = jnp.where(valid, jb, state.k), jnp.where(valid, lb, state.frac)
+    # the end of segment j is the start of j + 1 (so a stop is reached when the projection gets there)
+    step_on = (lb >= 1.0) & (jb < stop_lim)
+    jb, lb = jnp.where(step_on, jb + 1, jb), jnp.where(step_on, 0.0, lb)
+    jb1 = jnp.minimum(jb + 1, rows - 1)
+    p_r = _lerp(ref.position[jb], ref.position[jb1], lb)
+    t_r = _normalize(_lerp(ref.tangent[jb], ref.tangent[jb1], lb), ref.tangent[jb])
+    s_r = _lerp(ref.s[jb], ref.s[jb1], lb)
+    v_ref = _lerp(ref.speed[jb], ref.speed[jb1], lb)
+    radius = _lerp(ref.radius[jb], ref.radius[jb1], lb)
+    sign = ref.heading_sign[jb]
+    e = p - p_r
+    along = jnp.dot(e, t_r)
+    e_perp = e - along * t_r
+    # the hull cannot be farther off the centre than its centred clearance: a larger estimated
+    # offset is estimation error, clamped so that it cannot command a steep dive or turn
+    clearance = jnp.maximum(radius - params.hull_radius, 1e-3)
+    e_norm = jnp.linalg.norm(e_perp)
+    e_perp = jnp.where(valid, e_perp * jnp.minimum(1.0, clearance / jnp.maximum(e_norm, 1e-12)), 0.0)
+    along = jnp.where(valid, along, 0.0)
+
+    # lag compensation: the tangent and the speed profile read ahead along the reference (not past
+    # the gating stop) by the distance covered in the attitude / surge loops' time constants
+    # (interpolated over the window's samples, which end at the gating stop: a duplicate sample
+    # after a stop (corner, reversal) carries the NEXT direction and must not be read early)
+    s_win = ref.s[j]
+    s_att = s_r + v_ref * params.attitude_lead
+    t_ff = _normalize(jnp.stack([jnp.interp(s_att, s_win, ref.tangent[j, i]) for i in range(3)]), t_r)
+    v_ref = jnp.minimum(v_ref, jnp.interp(s_r + v_ref * params.speed_lead, s_win, ref.speed[j]))
+
+    # 2. line of sight (+ integral), desired body x
+    def perp(v):
+        return v - jnp.dot(v, t_r) * t_r
+
+    def lowpass(prev, value, tau):  # first order, backward Euler α = h/(τ + h); kept ⟂ t as t turns
+        prev = perp(prev)
+        return prev + (params.dt / (tau + params.dt)) * (value - prev)
+
+    # lateral velocity (NED, ⟂ t) from the estimated body velocity: damping of the LOS loop
+    v_ned = quat.rotate(q, jnp.where(jnp.isfinite(velocity), velocity, 0.0))
+    e_cmd = e_perp + params.cross_track_damping * perp(v_ned)
+    e_los = jnp.where(valid, lowpass(state.e_los, e_cmd, params.los_filter), perp(state.e_los))
+    e_slow = jnp.where(valid, lowpass(state.e_slow, e_perp, params.slowdown_filter), perp(state.e_slow))
+    sigma = perp(state.sigma)
+    lookahead = jnp.where(sign < 0, params.reverse_lookahead, params.lookahead)
+    m_dir = _normalize(lookahead * t_ff - e_los - params.integral_gain * sigma, t_r)
+    x_los = sign * m_dir
+    x_body = quat.rotate(q, jnp.asarray([1.0, 0.0, 0.0]))
+
+    # 4. stops: arrive, turn in place, release
+    at_stop = jb == stop_lim
+    d_stop = ref.s[stop_lim] - s_r - along
+    final = stop_lim >= n_last
+    arrived = at_stop & (jnp.abs(d_stop) < params.stop_tolerance) & (jnp.abs(u) < params.stop_speed)
+    arrived = arrived & valid
+    turning = (state.turning > 0) | arrived
+    done = (state.done > 0) | (turning & final)
+    # heading after the stop: the next sample's when it is a duplicate of the stop point (a corner
+    # turned in place, the reversal at the target), else the stop's own (e.g. a fillet's start)
+    nxt = jnp.minimum(stop_lim + 1, rows - 1)
+    corner = (~final) & (jnp.sum((ref.position[nxt] - ref.position[stop_lim]) ** 2) < 1e-18)
+    nxt = jnp.where(corner, nxt, stop_lim)
+    x_turn = ref.heading_sign[nxt] * ref.tangent[nxt]
+    x_d = jnp.where(turning, x_turn, x_los)
+    alpha = jnp.arccos(jnp.clip(jnp.dot(x_body, x_d), -1.0, 1.0))
+    release = turning & ~final & (alpha < params.stop_attitude_tol)
+
+    # 3. speed with the off-centre and misalignment slow-down
+    f_r = jnp.clip(1.0 - (jnp.linalg.norm(e_slow) / clearance) ** 2, 0.0, 1.0)
+    f_a = jnp.clip(1.0 - (alpha / params.align_angle) ** 2, 0.0, 1.0)
+    factor = params.min_speed_factor + (1.0 - params.min_speed_factor) * f_r * f_a
+    v = v_ref * factor
+    hold = params.hold_gain * d_stop
+    v = jnp.where(d_stop > 0, jnp.maximum(v, jnp.minimum(params.creep_speed, hold)),
+                  jnp.maximum(hold, -params.creep_speed))
+    v = jnp.where(turning | done | ~valid, 0.0, v)
+    surge = sign * v
+
+    q_sp, y_new = level_attitude(x_d, state.y_prev)
+
+    # ILOS integral at the LOS loop's own rate |v|/Δ (so k_i is a fraction of the loop bandwidth
+    # at every speed; a fixed-rate integral sits at the crossover of a slow reverse leg)
+    moving = (~turning) & (v_ref > params.creep_speed)
+    sigma_new = sigma + jnp.where(moving, params.dt * v / lookahead, 0.0) * e_perp
+    lim = params.integral_limit / jnp.maximum(params.integral_gain, 1e-12)
+    sn = jnp.linalg.norm(sigma_new)
+    sigma_new = sigma_new * jnp.minimum(1.0, lim / jnp.maximum(sn, 1e-12))
+
+    new_state = GuidanceState(
+        k=jnp.where(release, stop_lim + 1, jb).astype(jnp.int32),
+        frac=jnp.where(release, 0.0, lb),
+        released=jnp.where(release, stop_lim, state.released).astype(jnp.int32),
+        turning=jnp.where(turning & ~release, 1.0, 0.0),
+        done=jnp.where(done, 1.0, 0.0),
+        y_prev=y_new,
+        sigma=sigma_new,
+        e_los=e_los,
+        e_slow=e_slow,
+    )
+    outputs = {
+        "attitude_setpoint": q_sp,
+        "surge_setpoint": surge,
+        "stick": jnp.zeros(4),
+        "wrench": jnp.zeros(6),
+        "progress": s_r,
+        "reference_position": p_r,
+        "reference_tangent": t_r,
+        "cross_track": e_perp,
+        "speed_limit": v,
+        "phase": jnp.where(done, 2.0, ref.leg[jb]),
+        "done": jnp.where(done, 1.0, 0.0),
+        "turning": jnp.where(turning & ~release, 1.0, 0.0),
+        "heading_error": alpha,
+    }
+    return new_state, outputs
+
+
+_XYZ = ("n", "e", "d")
+OUTPUT_LABELS = {
+    "attitude_setpoint": ("w", "x", "y", "z"),
+    "stick": ("surge", "roll", "pitch", "yaw"),
+    "wrench": ("X", "Y", "Z", "K", "M", "N"),
+    "reference_position": _XYZ,
+    "reference_tangent": _XYZ,
+    "cross_track": _XYZ,
+}
+
+
+@dataclass(frozen=True)
+class GuidanceBlock(Block):
+    """Pipe-network guidance (module docstring). Params: :class:`GuidanceParams`.
+
+    Outputs: ``attitude_setpoint`` (4, body→NED), ``surge_setpoint`` (m/s, signed), ``stick`` (4,
+    zeros), ``wrench`` (6, zeros: the world forces are the plant's), ``progress`` (m),
+    ``reference_position`` (3), ``reference_tangent`` (3), ``cross_track`` (3, NED m),
+    ``speed_limit`` (m/s, the commanded speed magnitude), ``phase`` (0 out, 1 return, 2 done),
+    ``done`` (0/1), ``turning`` (0/1, turning in place at a stop), ``heading_error`` (rad, body x to
+    the desired direction). ``window``: samples searched per update (must cover the distance
+    travelled in one period at the reference spacing; 64 = 0.64 m at 1 cm).
+    """
+
+    rate_hz: float | None = 50.0
+    window: int = 64
+    inputs: ClassVar[tuple[str, ...]] = ("position", "attitude", "velocity")
+    output_labels: dict = field(default_factory=lambda: dict(OUTPUT_LABELS), compare=False, hash=False)
+
+    def init(self, params: GuidanceParams, key):
+        return GuidanceState(k=jnp.asarray(0, jnp.int32), frac=jnp.asarray(0.0), released=jnp.asarray(-1, jnp.int32),
+                             turning=jnp.asarray(0.0), done=jnp.asarray(0.0), y_prev=jnp.asarray([0.0, 1.0, 0.0]),
+                             sigma=jnp.zeros(3), e_los=jnp.zeros(3), e_slow=jnp.zeros(3))
+
+    def step(self, params: GuidanceParams, state: GuidanceState, inputs, t):
+        x = {k: jnp.broadcast_to(jnp.asarray(v, dtype=float), _SHAPES[k]) for k, v in inputs.items()}
+        return guidance_step(params, state, x["position"], x["attitude"], x["velocity"], self.window)

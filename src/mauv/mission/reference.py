@@ -1,0 +1,264 @@
+"""The mission reference: dense centerline samples of an out-and-back route with a speed profile.
+
+:func:`build_reference` samples the route of :func:`mauv.mission.planner.plan_route` every
+``spacing`` (1 cm) along the network's centerline primitives (straights, bend arcs, reducer cones;
+NED, m) and returns a :class:`Reference` of fixed-size arrays (padded to ``pad_to`` so every
+mission of one route length shares one compiled scan). Arc length ``s`` runs over both legs.
+
+Geometry at the route's nodes (planner module docstring):
+
+- **bends**: the network's arc primitive (radius R);
+- **junction turns**: the planner's fillet of radius r_t replaces the corner of the two straights
+  (trimmed r_t·tan(θ/2) from the node); with r_t = 0 the corner is kept as two samples at the node
+  (incoming and outgoing tangent) and the first is a **stop**: the vehicle stops at the node and
+  turns in place. With ``junction_stop`` (default) the vehicle also stops at the start of a fillet,
+  so it enters every junction turn from rest, aligned;
+- **the target**: a stop; the return leg starts with a duplicate sample of opposite tangent and
+  ``heading_sign`` −1: the vehicle travels back **in reverse** along the same centerline (it cannot
+  turn round in its pipe; see :mod:`mauv.mission.planner`).
+
+**Speed profile** (m/s, along the tangent, ≥ 0): the cap per sample is ``cruise_speed`` on the
+outbound leg and ``return_speed`` (default √0.8 × cruise: reverse thrust ≈ 0.8 × forward with the
+same quadratic drag gives √0.8 of the speed at equal throttle) on the return; in curves the
+lateral-acceleration rule v ≤ √(a_lat R) (R the bend or fillet radius; the centripetal
+acceleration v²/R is what the vehicle must generate by yawing/pitching into the curve, and what
+pushes a lagging hull to the outer wall) and v ≤ ``bend_speed``; cones at ``bend_speed``; 0 at the
+first sample, at stops and at the end. The cap is made feasible for the acceleration limit by a
+forward and a backward pass, v_i² ≤ v_{i−1}² + 2 a Δs_i and v_i² ≤ v_{i+1}² + 2 a Δs_{i+1}, so the
+vehicle starts from rest, decelerates to 0 before every stop and reaches each curve's speed before
+the curve starts.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from mauv.core.pytree import pytree_dataclass
+from mauv.mission.planner import COLLINEAR_RAD, MissionPlanningError, fillet
+
+Array = Any
+
+
+@pytree_dataclass
+class Reference:
+    """Dense reference samples (K rows; the first ``n`` are the route, the rest repeat the end).
+
+    ``s`` (K,) m arc length; ``position`` (K, 3) NED m; ``tangent`` (K, 3) unit, direction of
+    travel (increasing s); ``heading_sign`` (K,) +1 when body x points along the tangent, −1 in
+    reverse; ``speed`` (K,) m/s profile; ``radius`` (K,) m local wall radius; ``stop`` (K,) 1 where
+    the vehicle must stop (and turn in place); ``leg`` (K,) 0 outbound, 1 return; ``curvature``
+    (K,) 1/m; ``next_stop`` (K,) int32 index of the first stop at or after each sample; ``n``
+    int32 number of route samples; ``target_index`` int32 the sample where the vehicle stops at the
+    target (the last outbound sample: ``position[target_index]`` is the arrival point, inset from an
+    open-end target); ``cruise_speed`` m/s (the outbound cap).
+    """
+
+    s: Array
+    position: Array
+    tangent: Array
+    heading_sign: Array
+    speed: Array
+    radius: Array
+    stop: Array
+    leg: Array
+    curvature: Array
+    next_stop: Array
+    n: Array
+    target_index: Array
+    cruise_speed: Array
+
+
+class _Piece:
+    """Samples of one centerline piece: points (M, 3), tangents (M, 3), radius (M,), curvature, kind."""
+
+    def __init__(self, points, tangents, radius, curvature, kind):
+        self.points = np.asarray(points, float)
+        self.tangents = np.asarray(tangents, float)
+        self.radius = np.broadcast_to(np.asarray(radius, float), (len(self.points),)).copy()
+        self.curvature = float(curvature)
+        self.kind = kind
+
+    def trim(self, head: float = 0.0, tail: float = 0.0, where: str = "") -> _Piece:
+        """The piece without its first ``head`` and last ``tail`` metres (a straight: exact end points)."""
+        seg = np.linalg.norm(np.diff(self.points, axis=0), axis=1)
+        s = np.concatenate([[0.0], np.cumsum(seg)])
+        length = s[-1]
+        if head + tail >= length - 1e-9:
+            raise MissionPlanningError(f"{where}: the junction fillet needs {1e3 * (head + tail):.0f} mm of straight "
+                                       f"pipe, only {1e3 * length:.0f} mm there")
+        keep = (s > head + 1e-9) & (s < length - tail - 1e-9)
+        t0, t1 = self.tangents[0], self.tangents[-1]
+        pts = [self.points[0] + head * t0] + list(self.points[keep]) + [self.points[-1] - tail * t1]
+        tans = [t0] + list(self.tangents[keep]) + [t1]
+        return _Piece(pts, tans, self.radius[0], self.curvature, self.kind)
+
+
+def _sample_primitive(prim, forward: bool, spacing: float) -> _Piece:
+    n = max(1, int(math.ceil(prim.length / spacing - 1e-9)))
+    s = np.linspace(0.0, prim.length, n + 1)
+    if not forward:
+        s = s[::-1]
+    pts = np.asarray(prim.point_at(s), float)
+    tans = np.asarray(prim.tangent_at(s), float) * (1.0 if forward else -1.0)
+    rad = np.asarray(prim.radius_at(s), float)
+    curvature = 1.0 / prim.bend_radius if prim.kind == "arc" else 0.0
+    return _Piece(pts, tans, rad, curvature, prim.kind)
+
+
+def _nearest_node(network, point, nodes) -> str:
+    best = min(nodes, key=lambda n: float(np.linalg.norm(np.asarray(network.graph.nodes[n]["position"]) - point)))
+    return best
+
+
+def _leg(network, route, segments, nodes, spacing: float, junction_stop: bool, head: float, tail: float):
+    """Points, tangents, radius, curvature, kind codes and stop flags of one leg (before s and speeds).
+
+    ``head``/``tail``: metres left out at the leg's first/last node (open ends: the hull stays inside).
+    """
+    pieces = [_sample_primitive(network.primitives[i], fwd, spacing) for i, fwd in segments]
+    where = f"world {network.name!r}: open end"
+    if head > 0:
+        pieces[0] = pieces[0].trim(head=head, where=f"{where} {nodes[0]!r}")
+    if tail > 0:
+        pieces[-1] = pieces[-1].trim(tail=tail, where=f"{where} {nodes[-1]!r}")
+    # corners between consecutive pieces: junction turns (fillet or in place)
+    out: list[tuple[_Piece, bool]] = []  # (piece, stop at its first sample)
+    for k, piece in enumerate(pieces):
+        stop_here = False
+        if k > 0:
+            prev, prev_stop = out[-1]
+            t_in, t_out = prev.tangents[-1], piece.tangents[0]
+            angle = math.acos(float(np.clip(t_in @ t_out, -1.0, 1.0)))
+            if angle > COLLINEAR_RAD:
+                node = _nearest_node(network, prev.points[-1], nodes)
+                plan = route.plans.get(node)
+                r_t = 0.0 if plan is None else plan.radius
+                if r_t > 0.0:
+                    where = f"world {network.name!r}: junction {node!r}"
+                    trim = r_t * math.tan(0.5 * angle)
+                    out[-1] = (prev.trim(tail=trim, where=where), prev_stop)
+                    piece = piece.trim(head=trim, where=where)
+                    m = max(2, int(math.ceil(r_t * angle / spacing)) + 1)
+                    pts, tans = fillet(prev.points[-1], t_in, t_out, r_t, np.linspace(0.0, angle, m))
+                    rad = min(prev.radius[-1], piece.radius[0])
+                    out.append((_Piece(pts, tans, rad, 1.0 / r_t, "fillet"), junction_stop))
+        out.append((piece, stop_here))
+    pts, tans, rad, curv, kinds, stops = [], [], [], [], [], []
+    for piece, stop_here in out:
+        start = 0
+        if pts and np.linalg.norm(piece.points[0] - pts[-1]) < 1e-9:
+            if float(piece.tangents[0] @ tans[-1]) > math.cos(COLLINEAR_RAD):
+                start = 1  # continuous joint: one sample
+                if stop_here:
+                    stops[-1] = 1.0  # e.g. the start of a junction fillet
+            else:
+                stops[-1] = 1.0  # a corner turned in place: stop at the incoming sample
+        m = len(piece.points) - start
+        pts.extend(piece.points[start:])
+        tans.extend(piece.tangents[start:])
+        rad.extend(piece.radius[start:])
+        curv.extend([piece.curvature] * m)
+        kinds.extend([piece.kind] * m)
+        stops.extend([0.0] * m)
+    return (np.array(pts), np.array(tans), np.array(rad), np.array(curv), kinds, np.array(stops))
+
+
+def speed_profile(s: np.ndarray, cap: np.ndarray, accel: float) -> np.ndarray:
+    """Largest speeds v ≤ cap with |v_i² − v_{i−1}²| ≤ 2 a (s_i − s_{i−1}) (forward + backward pass)."""
+    v = np.array(cap, float)
+    ds = np.diff(s)
+    for i in range(1, len(v)):
+        v[i] = min(v[i], math.sqrt(v[i - 1] ** 2 + 2 * accel * ds[i - 1]))
+    for i in range(len(v) - 2, -1, -1):
+        v[i] = min(v[i], math.sqrt(v[i + 1] ** 2 + 2 * accel * ds[i]))
+    return v
+
+
+def build_reference(network, route, *, cruise_speed: float = 0.3, bend_speed: float = 0.2, accel: float = 0.1,
+                    lateral_accel: float = 0.05, return_speed: float | None = None, junction_stop: bool = True,
+                    spacing: float = 0.01, end_inset: float | None = None, pad_to: int | None = None) -> Reference:
+    """Dense out-and-back reference of ``route`` on ``network`` (module docstring).
+
+    Speeds in m/s, ``accel`` and ``lateral_accel`` in m/s², ``spacing`` in m (≤ 1 cm by default).
+    ``end_inset`` (m): the reference starts and ends this far inside the pipe at open ends (the
+    launch point and an open-end target), default L/2 + margin of the route's hull: the whole hull
+    stays inside the pipe (the world closes open ends with domes). The vehicle is launched at
+    ``position[0]`` heading along ``tangent[0]``. ``pad_to``: total rows K (≥ the route's samples;
+    None: no padding).
+    """
+    for key, value in (("cruise_speed", cruise_speed), ("bend_speed", bend_speed), ("accel", accel),
+                       ("lateral_accel", lateral_accel), ("spacing", spacing)):
+        if not (np.isfinite(value) and value > 0):
+            raise ValueError(f"build_reference: {key} = {value}: must be a finite number > 0")
+    if return_speed is None:
+        return_speed = math.sqrt(0.8) * cruise_speed
+    if not (np.isfinite(return_speed) and return_speed > 0):
+        raise ValueError(f"build_reference: return_speed = {return_speed}: must be a finite number > 0")
+    if end_inset is None:
+        end_inset = 0.5 * route.hull_length + route.margin
+    if not (np.isfinite(end_inset) and end_inset >= 0):
+        raise ValueError(f"build_reference: end_inset = {end_inset}: must be a finite number ≥ 0")
+
+    def inset(node):
+        return end_inset if network.graph.degree(node) == 1 else 0.0
+
+    legs = []
+    for segments, nodes in zip(route.segments, (route.nodes_out, route.nodes_back)):
+        legs.append(_leg(network, route, segments, nodes, spacing, junction_stop, inset(nodes[0]), inset(nodes[-1])))
+    pts = np.concatenate([legs[0][0], legs[1][0]])
+    tans = np.concatenate([legs[0][1], legs[1][1]])
+    tans = tans / np.linalg.norm(tans, axis=1, keepdims=True)
+    rad = np.concatenate([legs[0][2], legs[1][2]])
+    curv = np.concatenate([legs[0][3], legs[1][3]])
+    kinds = legs[0][4] + legs[1][4]
+    stop = np.concatenate([legs[0][5], legs[1][5]])
+    n_out = len(legs[0][0])
+    stop[n_out - 1] = 1.0  # the target: stop, then back in reverse
+    stop[-1] = 1.0
+    leg = np.concatenate([np.zeros(n_out), np.ones(len(pts) - n_out)])
+    heading = np.where(leg > 0, -1.0, 1.0)
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
+    cap = np.where(leg > 0, return_speed, cruise_speed)
+    curve = curv > 0
+    cap = np.where(curve, np.minimum(bend_speed, np.sqrt(lateral_accel / np.where(curve, curv, 1.0))), cap)
+    cap = np.where(np.array([k == "cone" for k in kinds]), np.minimum(cap, bend_speed), cap)
+    cap = np.where(stop > 0, 0.0, cap)
+    cap[0] = 0.0
+    speed = speed_profile(s, cap, accel)
+    n = len(pts)
+    next_stop = np.empty(n, np.int32)
+    nxt = n - 1
+    for i in range(n - 1, -1, -1):
+        if stop[i] > 0:
+            nxt = i
+        next_stop[i] = nxt
+    k_rows = n if pad_to is None else int(pad_to)
+    if k_rows < n:
+        raise ValueError(f"build_reference: pad_to = {pad_to} is smaller than the route's {n} samples")
+    pad = k_rows - n
+
+    def padded(a, value=None):
+        tail = np.repeat(a[-1:], pad, axis=0) if value is None else np.full((pad,) + a.shape[1:], value, a.dtype)
+        return np.concatenate([a, tail])
+
+    return Reference(s=padded(s), position=padded(pts), tangent=padded(tans), heading_sign=padded(heading),
+                     speed=padded(speed, 0.0), radius=padded(rad), stop=padded(stop, 1.0), leg=padded(leg),
+                     curvature=padded(curv), next_stop=np.concatenate([next_stop, n + np.arange(pad, dtype=np.int32)]),
+                     n=np.asarray(n, np.int32), target_index=np.asarray(n_out - 1, np.int32),
+                     cruise_speed=np.asarray(float(cruise_speed)))
+
+
+def start_pose(reference: Reference):
+    """Launch pose on the reference: (position (3,) NED m, attitude (4,) body→NED) at sample 0.
+
+    Body x along the first tangent times its heading sign, zero roll (the guidance's set-point
+    construction, :func:`mauv.control.guidance.level_attitude`).
+    """
+    from mauv.control.guidance import level_attitude
+
+    x = np.asarray(reference.heading_sign[0]) * np.asarray(reference.tangent[0], float)
+    q, _ = level_attitude(x, np.array([0.0, 1.0, 0.0]))
+    return np.asarray(reference.position[0], float).copy(), np.asarray(q, float)

@@ -1,0 +1,385 @@
+"""Pipe guidance (mauv.control.guidance): LOS geometry, slow-down, stops, monotone progress, closed loop.
+
+Independent truths: the analytic line-of-sight angle atan(e/Δ) on a straight line (references built
+by hand here, not by mauv.mission.reference), the stated slow-down law, and a closed loop with a
+kinematic vehicle written in this file (first-order surge and attitude lags, position integrated
+from the body-x velocity) whose true hull clearance is measured with the world's own wall query.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import ClassVar
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import mauv  # noqa: F401  (float64)
+from mauv.control.guidance import GuidanceBlock, guidance_params, level_attitude, quaternion_from_axes
+from mauv.core import quaternion as quat
+from mauv.core.block import Block
+from mauv.core.pytree import pytree_dataclass
+from mauv.mission import planner as pl
+from mauv.mission.reference import Reference, start_pose
+from mauv.sim.runner import simulate_batch
+from mauv.sim.system import System
+from mauv.world.geometry import query
+from mauv.world.network import load_world
+
+EX = np.array([1.0, 0.0, 0.0])
+BLOCK = GuidanceBlock("guidance", window=64)
+
+
+def _reference(points, tangents, heading, speed, stop, leg, radius=0.08, pad=0):
+    points, tangents = np.asarray(points, float), np.asarray(tangents, float)
+    n = len(points)
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
+    stop = np.asarray(stop, float)
+    nxt = np.empty(n, np.int32)
+    j = n - 1
+    for i in range(n - 1, -1, -1):
+        j = i if stop[i] else j
+        nxt[i] = j
+
+    def padded(a, value=None):
+        a = np.asarray(a)
+        tail = np.repeat(a[-1:], pad, 0) if value is None else np.full((pad,) + a.shape[1:], value, a.dtype)
+        return np.concatenate([a, tail])
+
+    return Reference(s=padded(s), position=padded(points), tangent=padded(tangents),
+                     heading_sign=padded(np.asarray(heading, float)), speed=padded(np.asarray(speed, float), 0.0),
+                     radius=padded(np.full(n, radius)), stop=padded(stop, 1.0), leg=padded(np.asarray(leg, float)),
+                     curvature=padded(np.zeros(n)), next_stop=np.concatenate([nxt, n + np.arange(pad, dtype=np.int32)]),
+                     n=np.asarray(n, np.int32), target_index=np.asarray(int(np.argmax(stop > 0)), np.int32),
+                     cruise_speed=np.asarray(0.3))
+
+
+def _out_and_back(length=2.0, spacing=0.01, v=0.3):
+    """North along x from 0 to ``length`` and back in reverse (stop at the target and at the end)."""
+    m = int(round(length / spacing)) + 1
+    x = np.linspace(0.0, length, m)
+    out = np.stack([x, np.zeros(m), np.zeros(m)], 1)
+    pts = np.concatenate([out, out[::-1]])
+    tans = np.concatenate([np.tile(EX, (m, 1)), np.tile(-EX, (m, 1))])
+    stop = np.zeros(2 * m)
+    stop[m - 1] = stop[-1] = 1
+    speed = np.full(2 * m, v)
+    speed[stop > 0] = 0
+    return _reference(pts, tans, np.r_[np.ones(m), -np.ones(m)], speed, stop, np.r_[np.zeros(m), np.ones(m)]), m
+
+
+def _params(ref, **kw):
+    base = dict(hull_radius=0.06, lookahead=0.2, integral_gain=0.0, attitude_lead=0.0, speed_lead=0.0,
+                los_filter=0.0, slowdown_filter=0.0)
+    base.update(kw)
+    return guidance_params(ref, **base)
+
+
+@pytest.fixture(scope="module")
+def step_fn():
+    return jax.jit(lambda p, s, pos, q, vel: BLOCK.step(p, s, {"position": pos, "attitude": q, "velocity": vel}, 0.0))
+
+
+def _heading_q(x):
+    q, _ = level_attitude(jnp.asarray(x, float), jnp.asarray([0.0, 1.0, 0.0]))
+    return q
+
+
+# ------------------------------------------------------------------------------ LOS geometry
+
+
+@pytest.mark.parametrize("offset", [(0.0, 0.01, 0.0), (0.0, -0.02, 0.0), (0.0, 0.0, 0.015), (0.0, 0.012, -0.009)])
+def test_los_direction_equals_analytic_angle(step_fn, offset):
+    ref, m = _out_and_back()
+    params = _params(ref)
+    state = BLOCK.init(params, None)
+    e = np.asarray(offset)
+    p = np.array([0.5, 0.0, 0.0]) + e
+    state, out = step_fn(params, state, p, _heading_q(EX), jnp.array([0.2, 0.0, 0.0]))
+    x_d = np.asarray(quat.rotate(out["attitude_setpoint"], jnp.asarray(EX)))
+    expected = np.array([0.2, -e[1], -e[2]]) / math.hypot(0.2, math.hypot(e[1], e[2]))
+    assert np.allclose(x_d, expected, atol=1e-12)
+    roll, pitch, yaw = np.asarray(quat.to_euler(out["attitude_setpoint"]))
+    assert roll == pytest.approx(0.0, abs=1e-12)
+    assert yaw == pytest.approx(math.atan2(-e[1], 0.2), abs=1e-12)  # ZYX: atan2(x_E, x_N)
+    assert pitch == pytest.approx(math.asin(e[2] / math.hypot(0.2, math.hypot(e[1], e[2]))), abs=1e-12)
+    assert np.allclose(out["cross_track"], [0.0, e[1], e[2]], atol=1e-12)
+    assert float(out["progress"]) == pytest.approx(0.5, abs=1e-12)
+    assert float(out["surge_setpoint"]) > 0
+
+
+def test_cross_track_clamped_to_the_clearance_and_wild_estimates_ignored(step_fn):
+    ref, _ = _out_and_back()
+    params = _params(ref)
+    state = BLOCK.init(params, None)
+    # 50 mm east is beyond the 20 mm centred clearance: steer as for 20 mm
+    _, out = step_fn(params, state, np.array([0.5, 0.05, 0.0]), _heading_q(EX), jnp.array([0.2, 0.0, 0.0]))
+    assert float(quat.to_euler(out["attitude_setpoint"])[2]) == pytest.approx(-math.atan(0.02 / 0.2), abs=1e-12)
+    # an estimate 1 m off the pipe (no fix yet): progress held, no surge, heading along the tangent
+    s1, out = step_fn(params, state, np.array([0.5, 0.0, 1.0]), _heading_q(EX), jnp.array([0.0, 0.0, 0.0]))
+    assert float(out["progress"]) == 0.0 and float(out["surge_setpoint"]) == 0.0
+    assert np.allclose(quat.rotate(out["attitude_setpoint"], jnp.asarray(EX)), EX, atol=1e-12)
+    assert int(s1.k) == 0
+
+
+def test_cross_track_damping_steers_on_the_lateral_velocity(step_fn):
+    # on the centerline, drifting east at 1 cm/s: with T_d = 0.5 s the LOS sees e + T_d ė = 5 mm east
+    ref, _ = _out_and_back()
+    params = _params(ref, cross_track_damping=0.5)
+    state = BLOCK.init(params, None)
+    _, out = step_fn(params, state, np.array([0.5, 0.0, 0.0]), _heading_q(EX), jnp.array([0.2, 0.01, 0.0]))
+    assert float(quat.to_euler(out["attitude_setpoint"])[2]) == pytest.approx(-math.atan(0.005 / 0.2), abs=1e-12)
+
+
+def test_quaternion_from_axes_round_trip():
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        q = rng.normal(size=4)
+        q /= np.linalg.norm(q)
+        r = np.asarray(quat.rotation_matrix(q))
+        q2 = np.asarray(quaternion_from_axes(jnp.asarray(r[:, 0]), jnp.asarray(r[:, 1]), jnp.asarray(r[:, 2])))
+        assert np.allclose(q2 * np.sign(q2[0]), q * np.sign(q[0]), atol=1e-12)
+
+
+def test_level_attitude_vertical_pipe_keeps_roll_defined():
+    # going from north to straight down (a vertical drop): y stays east (parallel transport)
+    y = jnp.asarray([0.0, 1.0, 0.0])
+    for pitch in np.radians(np.linspace(0, -90, 31)):
+        x = jnp.asarray([math.cos(pitch), 0.0, -math.sin(pitch)])
+        q, y = level_attitude(x, y)
+        assert np.allclose(quat.rotate(q, jnp.asarray(EX)), x, atol=1e-12)
+        assert np.allclose(y, [0.0, 1.0, 0.0], atol=1e-12)
+
+
+# ------------------------------------------------------------------------------ speed law
+
+
+@pytest.mark.parametrize("r", [0.0, 0.005, 0.01, 0.019, 0.03])
+def test_speed_slows_down_off_centre(step_fn, r):
+    ref, _ = _out_and_back()
+    params = _params(ref, min_speed_factor=0.2)
+    state = BLOCK.init(params, None)
+    p = np.array([1.0, r, 0.0])
+    _, first = step_fn(params, state, p, _heading_q(EX), jnp.array([0.3, 0.0, 0.0]))
+    # now aligned with the LOS direction: the only slow-down left is the radial one
+    _, out = step_fn(params, state, p, first["attitude_setpoint"], jnp.array([0.3, 0.0, 0.0]))
+    clearance = 0.08 - 0.06
+    expected = 0.3 * (0.2 + 0.8 * max(0.0, 1.0 - (r / clearance) ** 2))
+    assert float(out["speed_limit"]) == pytest.approx(expected, rel=1e-9)
+    assert float(out["surge_setpoint"]) == pytest.approx(expected, rel=1e-9)
+
+
+def test_slowdown_filter_is_a_first_order_lag(step_fn):
+    # constant 10 mm offset, τ = 0.5 s at h = 0.02 s: e_k = e (1 − (1 − α)^k), α = h/(τ + h)
+    ref, _ = _out_and_back()
+    params = _params(ref, slowdown_filter=0.5, min_speed_factor=0.2)
+    state = BLOCK.init(params, None)
+    alpha = 0.02 / 0.52
+    p = np.array([0.3, 0.01, 0.0])
+    _, first = step_fn(params, state, p, _heading_q(EX), jnp.array([0.3, 0.0, 0.0]))
+    for k in range(1, 41):
+        state, out = step_fn(params, state, p, first["attitude_setpoint"], jnp.array([0.3, 0.0, 0.0]))
+        e_k = 0.01 * (1 - (1 - alpha) ** k)
+        assert np.allclose(state.e_slow, [0.0, e_k, 0.0], atol=1e-15)
+        v_ref = float(np.interp(float(out["progress"]), ref.s, ref.speed))
+        assert float(out["speed_limit"]) == pytest.approx(v_ref * (0.2 + 0.8 * (1 - (e_k / 0.02) ** 2)), rel=1e-9)
+
+
+def test_speed_slows_down_when_misaligned(step_fn):
+    ref, _ = _out_and_back()
+    params = _params(ref, min_speed_factor=0.2)
+    state = BLOCK.init(params, None)
+    for deg, factor in ((0.0, 1.0), (15.0, 0.2 + 0.8 * 0.75), (40.0, 0.2)):
+        q = quat.from_euler(0.0, 0.0, math.radians(deg))
+        _, out = step_fn(params, state, np.array([1.0, 0.0, 0.0]), q, jnp.array([0.3, 0.0, 0.0]))
+        assert float(out["speed_limit"]) == pytest.approx(0.3 * factor, rel=1e-9)
+
+
+# --------------------------------------------------------------- stops, legs, monotone progress
+
+
+def test_progress_monotone_and_never_jumps_legs(step_fn):
+    ref, m = _out_and_back(length=2.0)
+    params = _params(ref)
+    state = BLOCK.init(params, None)
+    rng = np.random.default_rng(1)
+    s_target = 2.0
+    progress, phases = [], []
+
+    q_north = _heading_q(EX)
+
+    def feed(p, u):
+        nonlocal state
+        state, out = step_fn(params, state, np.asarray(p, float), q_north, np.array([u, 0.0, 0.0]))
+        progress.append(float(out["progress"]))
+        phases.append(float(out["phase"]))
+        return out
+
+    # outbound with noise (±2 cm along, ±1.5 cm across), overshooting the target while still moving
+    for x in np.linspace(0.0, 2.3, 120):
+        feed([x + rng.uniform(-0.02, 0.02), rng.uniform(-0.015, 0.015), rng.uniform(-0.015, 0.015)], 0.2)
+    assert max(progress) <= s_target + 1e-12 and set(phases) == {0.0}
+    # wandering back over the outbound samples while not stopped: still the outbound leg, at the target
+    for x in np.linspace(2.3, 1.2, 60):
+        out = feed([x, 0.0, 0.0], -0.1)
+    assert progress[-1] == pytest.approx(s_target) and phases[-1] == 0.0
+    assert float(out["surge_setpoint"]) > 0  # drives forward to the stop point
+    # stop at the target: the reversal keeps the heading, so the stop releases at once
+    out = feed([2.0, 0.0, 0.0], 0.0)
+    out = feed([1.99, 0.0, 0.0], 0.0)
+    assert phases[-1] == 1.0
+    assert float(out["surge_setpoint"]) < 0  # reverse
+    # the return leg: progress = s_target + distance back
+    for x in np.linspace(1.95, 0.3, 80):
+        feed([x + rng.uniform(-0.02, 0.02), rng.uniform(-0.01, 0.01), 0.0], -0.2)
+        assert progress[-1] == pytest.approx(s_target + (2.0 - x), abs=0.03)
+    for _ in range(3):
+        out = feed([0.0, 0.0, 0.0], 0.0)
+    assert float(out["done"]) == 1.0 and phases[-1] == 2.0 and float(out["surge_setpoint"]) == 0.0
+    assert np.all(np.diff(progress) >= -1e-12)
+
+
+def test_turn_in_place_at_a_corner(step_fn):
+    # north 1 m to a corner, then east 1 m; the corner is two samples (in, out) and a stop
+    a = np.stack([np.linspace(0, 1, 101), np.zeros(101), np.zeros(101)], 1)
+    b = np.stack([np.ones(101), np.linspace(0, 1, 101), np.zeros(101)], 1)
+    ey = np.array([0.0, 1.0, 0.0])
+    pts = np.concatenate([a, b])
+    tans = np.concatenate([np.tile(EX, (101, 1)), np.tile(ey, (101, 1))])
+    stop = np.zeros(202)
+    stop[100] = stop[-1] = 1
+    speed = np.where(stop > 0, 0.0, 0.2)
+    ref = _reference(pts, tans, np.ones(202), speed, stop, np.zeros(202), pad=10)
+    params = _params(ref)
+    state = BLOCK.init(params, None)
+    corner = np.array([1.0, 0.0, 0.0])
+    state, out = step_fn(params, state, corner - [0.3, 0, 0], _heading_q(EX), jnp.array([0.2, 0, 0]))
+    state, out = step_fn(params, state, corner, _heading_q(EX), jnp.array([0.0, 0, 0]))
+    assert float(out["turning"]) == 1.0 and float(out["surge_setpoint"]) == 0.0
+    assert np.allclose(quat.rotate(out["attitude_setpoint"], jnp.asarray(EX)), ey, atol=1e-12)
+    # still turning while the heading is 5° short, released within 2°
+    for yaw_deg, turning in ((45.0, 1.0), (85.0, 1.0), (89.0, 0.0)):
+        state, out = step_fn(params, state, corner, quat.from_euler(0.0, 0.0, math.radians(yaw_deg)),
+                             jnp.array([0.0, 0, 0]))
+        assert float(out["turning"]) == turning, yaw_deg
+    state, out = step_fn(params, state, corner + [0, 0.05, 0], _heading_q(ey), jnp.array([0.05, 0, 0]))
+    assert float(out["progress"]) == pytest.approx(1.05, abs=1e-9)
+    assert np.allclose(out["reference_tangent"], ey)
+
+
+# ------------------------------------------------------------------------ closed loop (kinematic)
+
+
+@pytree_dataclass
+class KinParams:
+    p0: jnp.ndarray
+    q0: jnp.ndarray
+    tau_u: jnp.ndarray
+    tau_q: jnp.ndarray
+    dt: jnp.ndarray
+
+
+@dataclass(frozen=True)
+class Kinematic(Block):
+    """Point vehicle moving along its body x: u̇ = (u_sp − u)/τ_u, ω = 2 q̃_v/τ_q (q̃ = q* ⊗ q_sp)."""
+
+    inputs: ClassVar[tuple[str, ...]] = ("attitude_setpoint", "surge_setpoint")
+
+    def init(self, params, key):
+        return (jnp.asarray(params.p0), jnp.asarray(params.q0), jnp.zeros(()))
+
+    def step(self, params, state, inputs, t):
+        p, q, u = state
+        q_sp = jnp.broadcast_to(jnp.asarray(inputs["attitude_setpoint"], float), (4,))
+        u_sp = jnp.asarray(inputs["surge_setpoint"], float)
+        out = {"position": p, "attitude": q, "velocity": jnp.stack([u, 0.0, 0.0])}
+        u = u + params.dt / params.tau_u * (u_sp - u)
+        qe = quat.multiply(quat.conjugate(q), q_sp)
+        qe = qe * jnp.where(qe[0] < 0, -1.0, 1.0)
+        q = quat.normalize(quat.integrate(q, 2.0 * qe[1:] / params.tau_q, params.dt))
+        p = p + quat.rotate(q, jnp.stack([u, 0.0, 0.0])) * params.dt
+        return (p, q, u), out
+
+
+@pytest.fixture(scope="module")
+def lab():
+    return load_world("lab")
+
+
+def _closed_loop(lab, target, offsets, duration=250.0):
+    from mauv.mission.planner import plan_route
+    from mauv.mission.reference import build_reference
+
+    route = plan_route(lab, "base", target, hull_diameter=0.12, hull_length=0.17)
+    ref = build_reference(lab, route, pad_to=6000)
+    dt = 0.02
+    system = System([GuidanceBlock("guidance", rate_hz=50.0), Kinematic("vehicle")],
+                    {"guidance.position": "vehicle.position", "guidance.attitude": "vehicle.attitude",
+                     "guidance.velocity": "vehicle.velocity", "vehicle.attitude_setpoint": "guidance.attitude_setpoint",
+                     "vehicle.surge_setpoint": "guidance.surge_setpoint"}, dt)
+    p0, q0 = start_pose(ref)
+    b = len(offsets)
+    kin = KinParams(p0=p0 + np.asarray(offsets), q0=np.tile(q0, (b, 1)), tau_u=np.full(b, 0.5),
+                    tau_q=np.full(b, 0.15), dt=np.full(b, dt))
+    gp = guidance_params(ref, hull_radius=0.06, rate_hz=50.0)
+    result = simulate_batch(system, {"guidance": gp, "vehicle": kin}, duration, jax.random.split(jax.random.key(0), b),
+                            log_every=5, shared=["guidance"])
+    return route, ref, result
+
+
+@pytest.fixture(scope="module")
+def lab_loop(lab):
+    return _closed_loop(lab, "target", [[0.0, 0.01, 0.0], [0.0, 0.0, -0.008]])
+
+
+def test_closed_loop_converges_and_finishes(lab, lab_loop):
+    route, ref, res = lab_loop
+    sig = res.signals
+    for b in range(2):
+        done = np.asarray(sig["guidance.done"][b])
+        phase = np.asarray(sig["guidance.phase"][b])
+        prog = np.asarray(sig["guidance.progress"][b])
+        assert done[-1] == 1.0
+        assert np.all(np.diff(phase) >= 0) and set(np.unique(phase)) == {0.0, 1.0, 2.0}
+        assert np.all(np.diff(prog) >= -1e-12)
+        assert prog[-1] == pytest.approx(ref.s[int(ref.n) - 1], abs=1e-9)
+        # onto the centerline: the true distance to the network's centerline (world query)
+        pos = np.asarray(sig["vehicle.position"][b])
+        offset = np.asarray(query(lab.geometry, pos).offset)
+        t = np.asarray(res.time)
+        settled = t > 10.0
+        assert offset[0] > 0.007
+        assert offset[settled].max() < 0.006
+        assert np.sqrt(np.mean(offset[settled] ** 2)) < 0.002
+        # ends at rest at the start point
+        assert np.linalg.norm(pos[-1] - ref.position[int(ref.n) - 1]) < 0.02
+
+
+def test_closed_loop_hull_never_touches_the_wall(lab, lab_loop):
+    _, _, res = lab_loop
+    hull = pl.spheroid_surface(0.17, 0.12, 13, 16)
+    for b in range(2):
+        pos = np.asarray(res.signals["vehicle.position"][b])[::4]
+        att = np.asarray(res.signals["vehicle.attitude"][b])[::4]
+        pts = (pos[:, None, :] + np.einsum("mij,nj->mni", np.asarray(quat.rotation_matrix(att)), hull)).reshape(-1, 3)
+        assert float(np.min(query(lab.geometry, pts).clearance)) > 0.008
+
+
+def test_closed_loop_through_a_tee_fillet(lab):
+    # same batch size and duration as lab_loop: one compiled scan
+    route, ref, res = _closed_loop(lab, "reducer", [[0.0, 0.005, 0.0], [0.0, 0.0, 0.005]])
+    assert route.plans["tee"].radius > 0
+    sig = res.signals
+    assert float(sig["guidance.done"][0][-1]) == 1.0
+    pos = np.asarray(sig["vehicle.position"][0])
+    att = np.asarray(sig["vehicle.attitude"][0])
+    hull = pl.spheroid_surface(0.17, 0.12, 13, 16)
+    near = np.linalg.norm(pos - lab.node_position("tee"), axis=1) < 0.5
+    pts = (pos[near][:, None, :] + np.einsum("mij,nj->mni", np.asarray(quat.rotation_matrix(att[near])), hull))
+    assert near.sum() > 20
+    assert float(np.min(query(lab.geometry, pts.reshape(-1, 3)).clearance)) > 0.005
+    # it went into the branch and came back out
+    assert np.max(pos[:, 0]) > lab.node_position("reducer")[0] - 0.2
