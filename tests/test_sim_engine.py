@@ -460,3 +460,112 @@ def test_summary_json_converts_numpy_and_jax(tmp_path: Path):
         "where": str(tmp_path),
         "pair": [2, None],
     }
+
+
+# --- runner internals: static schedule, packed carry, parameter-only work ---------------------
+
+
+@dataclass(frozen=True)
+class Solver(Block):
+    """x ← x + dt·(A⁻¹b − x) with A⁻¹ = pinv(A) from the params: parameter-only work in step."""
+
+    inputs = ("u",)
+
+    def init(self, params, key):
+        return jnp.zeros(2)
+
+    def step(self, params, state, inputs, t):
+        target = jnp.linalg.pinv(params["a"]) @ params["b"] + inputs["u"]
+        return state + 0.1 * (target - state), {"x": state}
+
+
+def _schedule_system():
+    """Head (1 kHz) → 250 Hz and 100 Hz counters (not nested: 4 ∤ 10) → a 1 kHz probe of the
+    100 Hz one; the head's solver reads the probe listed after it (held, one tick late)."""
+    return System(
+        [Solver("solve"), Counter("fast", rate_hz=250.0), Counter("slow", rate_hz=100.0), Probe("probe")],
+        {"probe.u": "slow.n", "solve.u": "probe.y"},
+        DT,
+    )
+
+
+def _schedule_truth(a, b, n_ticks):
+    k = np.arange(n_ticks)
+    probe = k // 10 + 1  # the 100 Hz counter, read on the same tick
+    x, xs = np.zeros(2), []
+    target0 = np.linalg.solve(a, b)
+    for i in range(n_ticks):  # the solver reads the probe's previous-tick value (0 before it)
+        xs.append(x.copy())
+        x = x + 0.1 * (target0 + (probe[i - 1] if i else 0) - x)
+    return k, probe, np.array(xs)
+
+
+@pytest.mark.parametrize("hoist", [True, False])
+def test_tick_structure_and_hoisting_match_hand_timing(monkeypatch, hoist):
+    import mauv.sim.runner as runner
+
+    monkeypatch.setattr(runner, "HOIST_PARAMETER_WORK", hoist)
+    runner._compiled.cache_clear()
+    try:
+        a, b = np.array([[2.0, 0.5], [0.3, 1.0]]), np.array([1.0, -1.0])
+        system = _schedule_system()
+        params = {"solve": {"a": a, "b": b}, "fast": None, "slow": None, "probe": None}
+        result = simulate(system, params, 0.06, KEY)
+    finally:
+        runner._compiled.cache_clear()
+    k, probe, xs = _schedule_truth(a, b, 60)
+    np.testing.assert_array_equal(result.signals["fast.n"], k // 4 + 1)
+    np.testing.assert_array_equal(result.signals["fast.t"], (k // 4) * 4 * DT)
+    np.testing.assert_array_equal(result.signals["slow.n"], probe)
+    np.testing.assert_array_equal(result.signals["probe.y"], probe)
+    np.testing.assert_allclose(result.signals["solve.x"], xs, rtol=1e-12, atol=1e-14)
+    assert int(result.final_states["fast"]) == 15 and int(result.final_states["slow"]) == 6
+
+
+def test_schedule_head_and_runs():
+    from mauv.sim.runner import _schedule
+
+    assert _schedule(_schedule_system()) == (1, [(4, (1,)), (10, (2,)), (1, (3,))])
+    mixed = System([Counter("a"), Counter("b"), Counter("c", rate_hz=250.0), Counter("d", rate_hz=250.0),
+                    Counter("e", rate_hz=50.0), Counter("f", rate_hz=250.0)], {}, DT)
+    assert _schedule(mixed) == (2, [(4, (2, 3)), (20, (4,)), (4, (5,))])
+
+
+def test_packing_round_trip_keeps_dtypes_and_keys():
+    from mauv.sim.runner import _Packing
+
+    tree = (
+        {"q": jnp.arange(4.0), "m": jnp.eye(3), "flag": jnp.asarray(True), "n": jnp.int32(7)},
+        {"key": jax.random.split(jax.random.key(3), 2), "raw": jax.random.PRNGKey(5), "i": jnp.asarray(-3)},
+        (),
+    )
+    packing = _Packing(tree)
+    vectors = packing.pack(tree)
+    assert len(vectors) == len({np.dtype(np.float64), np.dtype(bool), np.dtype(np.int32), np.dtype(np.uint32),
+                                 np.asarray(jnp.asarray(-3)).dtype})
+    back = packing.unpack(vectors)
+    assert jax.tree.structure(back) == jax.tree.structure(tree)
+    for x, y in zip(jax.tree.leaves(tree), jax.tree.leaves(back)):
+        assert x.dtype == y.dtype and x.shape == y.shape
+        if jnp.issubdtype(x.dtype, jax.dtypes.prng_key):
+            x, y = jax.random.key_data(x), jax.random.key_data(y)
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    # records: vectors with a leading axis unpack to leaves with the same leading axis
+    stacked = {g: jnp.stack([v, v]) for g, v in vectors.items()}
+    rec = packing.unpack(stacked)
+    assert rec[0]["m"].shape == (2, 3, 3) and rec[1]["key"].shape == (2, 2)
+
+
+def test_progress_reports_the_simulated_time_without_recompiling():
+    """``progress=`` receives increasing simulated times up to the run's end; the same compiled
+    scan serves runs with and without a progress callback (the hook is host-side)."""
+    from mauv.sim import runner as rn
+
+    system = System([Counter("clock")], {}, 0.01)
+    seen = []
+    r1 = simulate(system, {"clock": None}, 2.0, jax.random.PRNGKey(0), progress=seen.append)
+    size = rn._compiled.cache_info().currsize
+    r2 = simulate(system, {"clock": None}, 2.0, jax.random.PRNGKey(0))
+    assert rn._compiled.cache_info().currsize == size
+    np.testing.assert_array_equal(r1.signals["clock.t"], r2.signals["clock.t"])
+    assert len(seen) >= 10 and np.all(np.diff(seen) > 0) and seen[-1] == pytest.approx(2.0)

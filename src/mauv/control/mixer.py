@@ -38,10 +38,12 @@ from __future__ import annotations
 import itertools
 from typing import Any
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
 from mauv.core.pytree import pytree_dataclass
+from mauv.core.xp import cross
 from mauv.vehicle.params import ThrusterParams
 from mauv.vehicle.thrusters import allocation_matrix, speed_setpoint, thrust_torque
 
@@ -87,17 +89,34 @@ def thrust_limits(tp: ThrusterParams, battery_voltage, v_a) -> tuple[Array, Arra
 
 
 def _vertices(g, h, k: int, tol):
-    """Vertices of the polytope {z ∈ ℝᵏ: G z ≤ h}: solutions of every k rows taken as equalities
-    that satisfy all rows within ``tol``. Returns (points (c, k), inside (c,))."""
+    """Vertices of the polytope {z ∈ ℝᵏ: G z ≤ h} (k = 2 or 3): solutions of every k rows taken as
+    equalities that satisfy all rows within ``tol``. Returns (points (c, k), inside (c,))."""
     combos = np.array(list(itertools.combinations(range(g.shape[0]), k)), dtype=np.int32)
     g_s, h_s = g[combos], h[combos]
-    det = jnp.linalg.det(g_s)
+    det, adj = _adjugate(g_s)
     scale = jnp.prod(jnp.linalg.norm(g_s, axis=-1), axis=-1)
     regular = jnp.abs(det) > 1e-9 * scale
-    eye = jnp.broadcast_to(jnp.eye(k, dtype=g.dtype), g_s.shape)
-    z = jnp.linalg.solve(jnp.where(regular[:, None, None], g_s, eye), jnp.where(regular[:, None], h_s, 0.0)[..., None])[..., 0]
-    inside = regular & jnp.all(z @ g.T <= h + tol, axis=-1)
+    # Cramer's rule z = adj(G_s) h_s / det(G_s) (k ≤ 3; element-wise over the combinations, which
+    # XLA fuses, where a batched LU solve is a LAPACK call per linear programme); z = 0 if singular
+    z = jnp.sum(adj * h_s[:, None, :], axis=-1) / jnp.where(regular, det, 1.0)[:, None]
+    z = jnp.where(regular[:, None], z, 0.0)
+    inside = regular & jnp.all(jnp.sum(z[:, None, :] * g[None], axis=-1) <= h + tol, axis=-1)
     return z, inside
+
+
+def _adjugate(m):
+    """(det, adjugate) of a stack of 2×2 or 3×3 matrices (…, k, k), written out (M⁻¹ = adj/det)."""
+    k = m.shape[-1]
+    if k == 2:
+        a, b, c, d = m[..., 0, 0], m[..., 0, 1], m[..., 1, 0], m[..., 1, 1]
+        adj = jnp.stack([jnp.stack([d, -b], -1), jnp.stack([-c, a], -1)], -2)
+        return a * d - b * c, adj
+    if k == 3:
+        r0, r1, r2 = m[..., 0, :], m[..., 1, :], m[..., 2, :]
+        # the columns of adj(M) are the cross products of the rows: M·(r1×r2) = det·e_0, …
+        c0, c1, c2 = cross(r1, r2), cross(r2, r0), cross(r0, r1)
+        return jnp.sum(r0 * c0, axis=-1), jnp.stack([c0, c1, c2], -1)
+    raise ValueError(f"_adjugate: only 2×2 and 3×3 matrices, got {m.shape[-2:]}")
 
 
 def _slabs(columns, lower, upper):
@@ -165,10 +184,32 @@ def priority_mix(tp: ThrusterParams, request, t_min, t_max) -> MixResult:
     the second pass, which only happens to thrusts near zero, where κT is negligible.
     """
     reverse = _direction_pattern(tp, request)
+    pinv = _pinv_by_pattern(tp)
     for _ in range(2):
-        thrust, lam = _priority_allocate(jnp.linalg.pinv(axis_allocation(tp, reverse)), request, t_min, t_max)
+        thrust, lam = _priority_allocate(pinv(reverse), request, t_min, t_max)
         reverse = thrust < 0.0
     return MixResult(thrust=thrust, achieved=axis_allocation(tp, reverse) @ thrust, pitch_yaw_scale=lam)
+
+
+#: Up to this many thrusters :func:`_pinv_by_pattern` tabulates A⁺ for every direction pattern.
+PATTERN_TABLE_MAX_THRUSTERS = 8
+
+
+def _pinv_by_pattern(tp: ThrusterParams):
+    """``reverse (n,) bool -> A⁺`` (n, 4) for the axis allocation of that direction pattern.
+
+    For n ≤ :data:`PATTERN_TABLE_MAX_THRUSTERS` the 2ⁿ pseudo-inverses are computed up front, from
+    the thruster parameters alone, and the pattern selects one: the simulation runner evaluates
+    parameter-only work once per run (:mod:`mauv.sim.runner`), so a rate-loop update then does no
+    SVD at all. The values are those of ``pinv(axis_allocation(tp, reverse))``.
+    """
+    n = tp.spin.shape[-1]
+    if n > PATTERN_TABLE_MAX_THRUSTERS:
+        return lambda reverse: jnp.linalg.pinv(axis_allocation(tp, reverse))
+    patterns = ((np.arange(2**n)[:, None] >> np.arange(n)) & 1).astype(bool)  # pattern j: bit i = thruster i
+    table = jnp.linalg.pinv(jax.vmap(lambda reverse: axis_allocation(tp, reverse))(jnp.asarray(patterns)))  # (2ⁿ, n, 4)
+    weights = 2 ** np.arange(n)
+    return lambda reverse: table[jnp.sum(jnp.where(reverse, weights, 0))]
 
 
 def uniform_scaling_mix(tp: ThrusterParams, request, t_min, t_max) -> MixResult:

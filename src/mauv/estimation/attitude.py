@@ -341,6 +341,11 @@ def ldl_pivots(m):
     Unrolled (the matrix is small): d_j = m_jj − Σ_k<j L_jk² d_k, L_ij = (m_ij − Σ_k<j L_ik L_jk d_k)/d_j.
     A non-positive pivot makes the rest meaningless; it is replaced by 1 to keep the arithmetic finite.
     """
+    return jnp.stack(_ldl(m)[1])
+
+
+def _ldl(m):
+    """Unrolled LDLᵀ factors of :func:`ldl_pivots`: (L as nested lists, below the diagonal; d)."""
     n = m.shape[-1]
     L = [[None] * n for _ in range(n)]
     d = []
@@ -350,7 +355,26 @@ def ldl_pivots(m):
         safe = jnp.where(dj > 0, dj, 1.0)
         for i in range(j + 1, n):
             L[i][j] = (m[i, j] - sum(L[i][k] * L[j][k] * d[k] for k in range(j))) / safe
-    return jnp.stack(d)
+    return L, d
+
+
+def ldl_solve(m, b):
+    """m⁻¹ b for a small symmetric positive-definite m (n×n) and b (n,) or (n, k).
+
+    The unrolled LDLᵀ factorisation of :func:`ldl_pivots`, then L y = b, D z = y, Lᵀ x = z written
+    out by components: a few element-wise operations that XLA fuses, where ``jnp.linalg.solve``
+    is a LAPACK LU call (performance; for an SPD matrix both are backward stable). The pivots
+    must be positive (callers check them with :func:`ldl_pivots`).
+    """
+    n = m.shape[-1]
+    L, d = _ldl(m)
+    y = []
+    for i in range(n):
+        y.append(b[i] - sum(L[i][k] * y[k] for k in range(i)))
+    x = [None] * n
+    for i in reversed(range(n)):
+        x[i] = y[i] / d[i] - sum(L[k][i] * x[k] for k in range(i + 1, n))
+    return jnp.stack(x)
 
 
 def covariance_fault(cov) -> Array:
@@ -420,9 +444,11 @@ def _kalman(cov, h, r, y):
     s = h @ cov @ h.T + r
     ok = jnp.all(ldl_pivots(s) > 0)
     s = jnp.where(ok, s, jnp.eye(s.shape[0]))
-    k = jnp.linalg.solve(s, h @ cov).T  # K = P Hᵀ S⁻¹ (S, P symmetric)
+    # one LDLᵀ solve for S⁻¹[HP | y]: K = P Hᵀ S⁻¹ (S, P symmetric) and S⁻¹y for the NIS
+    solved = ldl_solve(s, jnp.concatenate([h @ cov, y[:, None]], axis=1))
+    k = solved[:, :-1].T
     dx = k @ y
-    nis = y @ jnp.linalg.solve(s, y)
+    nis = y @ solved[:, -1]
     ikh = jnp.eye(cov.shape[0]) - k @ h
     cov_new = ikh @ cov @ ikh.T + k @ r @ k.T
     return dx, cov_new, nis, ok

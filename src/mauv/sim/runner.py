@@ -23,6 +23,14 @@ failing update's state is kept, nothing updates afterwards. :func:`simulate` the
 :class:`SimulationDiverged` carrying the result truncated to the records logged before the
 failing tick; :func:`simulate_batch` never raises and reports per-member status instead.
 
+Performance (same semantics). The leading blocks due on every tick (the *head*, e.g. the plant)
+run unconditionally; the others run in groups of consecutive equal-rate blocks, each under one
+``lax.cond``, inside one ``lax.cond`` "any of them due", and the scan carries the states and held
+outputs packed into a few flat vectors (:func:`_schedule`, :class:`_Packing`). Whatever a block's
+``step`` and ``health`` compute from the parameters alone is evaluated once per run, outside the
+scan (:func:`_staged_update`). With the mixer and EKF kernels they took the SITL closed loop from
+≈ 8× to ≈ 14× real time on one core (docs/benchmarks.md, "SITL speed").
+
 Compilation. :func:`_compiled` caches one jitted function per ``(system, number of records,
 log_every, batch layout)`` (``functools.lru_cache``; a ``System`` is hashable), and ``jax.jit``
 caches its trace per argument shapes and dtypes, so new parameter values of the same shapes reuse
@@ -33,10 +41,12 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from collections.abc import Collection, Mapping, Sequence
+import math
+from collections.abc import Callable, Collection, Mapping, Sequence
 from typing import Any
 
 import jax
+import jax.extend
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
@@ -197,6 +207,17 @@ def column_names(signal: str, shape: tuple[int, ...], labels: Sequence[str] | No
     return [f"{signal}.{label}" for label in labels]
 
 
+#: How many times a run reports its progress (``progress=`` of :func:`simulate`).
+PROGRESS_REPORTS = 100
+_progress_hook: list = [None]
+
+
+def _report_progress(t_s) -> None:
+    hook = _progress_hook[0]
+    if hook is not None:
+        hook(float(t_s))
+
+
 def simulate(
     system: System,
     params: Mapping[str, Any],
@@ -205,14 +226,17 @@ def simulate(
     *,
     log_every: int = 1,
     initial_states: Mapping[str, Any] | None = None,
+    progress: Callable[[float], None] | None = None,
 ) -> SimResult:
     """Run ``system`` for ``duration_s`` with ``params[block_name]`` and PRNG ``key``.
 
     Returns the :class:`SimResult`; raises :class:`SimulationDiverged` (with the truncated result
     in ``.result``) if a block's state became non-finite or its ``health`` non-zero, and
     :class:`~mauv.sim.system.WiringError` if a connection names an output its source lacks.
+    ``progress(t_s)``: called from the compiled run about :data:`PROGRESS_REPORTS` times with the
+    simulated time reached (a host callback; the same compiled scan serves runs without one).
     """
-    result = _simulate(system, params, duration_s, key, log_every, initial_states, None)
+    result = _simulate(system, params, duration_s, key, log_every, initial_states, None, progress)
     if result.status.failed:
         truncated = result.truncated()
         raise SimulationDiverged(truncated.failure_message(), truncated)
@@ -228,6 +252,7 @@ def simulate_batch(
     log_every: int = 1,
     initial_states: Mapping[str, Any] | None = None,
     shared: Collection[str] = (),
+    progress: Callable[[float], None] | None = None,
 ) -> SimResult:
     """:func:`simulate` vmapped over a leading batch axis of size ``B``.
 
@@ -239,10 +264,10 @@ def simulate_batch(
     unknown = set(shared) - set(system.names)
     if unknown:
         raise ValueError(f"shared: unknown blocks {sorted(unknown)} (blocks: {', '.join(system.names)})")
-    return _simulate(system, params, duration_s, keys, log_every, initial_states, frozenset(shared))
+    return _simulate(system, params, duration_s, keys, log_every, initial_states, frozenset(shared), progress)
 
 
-def _simulate(system, params, duration_s, key, log_every, initial_states, shared) -> SimResult:
+def _simulate(system, params, duration_s, key, log_every, initial_states, shared, progress=None) -> SimResult:
     params = _by_block(system, params, "params", require_all=True)
     initial_states = _by_block(system, initial_states or {}, "initial_states", require_all=False)
     n_ticks = round(duration_s / system.base_dt)
@@ -253,8 +278,13 @@ def _simulate(system, params, duration_s, key, log_every, initial_states, shared
         )
     n_records = n_ticks // log_every
     run = _compiled(system, n_records, log_every, shared)
-    final_states, signals, fail = run(params, key, initial_states)
-    failed, tick, block, code = (np.asarray(fail[k]) for k in ("failed", "tick", "block", "code"))
+    _progress_hook[0] = progress
+    try:
+        final_states, signals, fail = run(params, key, initial_states)
+        failed, tick, block, code = (np.asarray(fail[k]) for k in ("failed", "tick", "block", "code"))
+        jax.effects_barrier()
+    finally:
+        _progress_hook[0] = None
     status = RunStatus(failed, tick, block, code, np.where(failed, tick * system.base_dt, np.nan))
     time = ((np.arange(n_records) + 1) * log_every - 1) * system.base_dt
     signals = {name: np.asarray(v) for name, v in signals.items()}
@@ -285,7 +315,16 @@ def _compiled(system: System, n_records: int, log_every: int, shared: frozenset[
 
 
 def _run(system: System, n_records: int, log_every: int, params: dict, key: Array, initial_states: dict):
-    """One run, traced: init the states, find the output shapes, scan the chunks of ticks."""
+    """One run, traced: init the states, find the output shapes, scan the chunks of ticks.
+
+    Layout of the scan carry (performance; the semantics are those of the module docstring): the
+    blocks are split into the *head*, the leading blocks due on every tick, and the *tail*; the
+    states and the held outputs of each part travel packed into one flat vector per dtype
+    (:class:`_Packing`). A tick runs the head unconditionally, then, if any tail block is due,
+    the tail's runs of equal-rate blocks, each under its own ``lax.cond`` (:func:`_schedule`).
+    XLA copies every array a conditional passes through unchanged, so a carry of a few vectors
+    instead of a few hundred leaves keeps a tick on which no tail block is due nearly free.
+    """
     blocks = system.blocks
     keys = jax.random.split(key, len(blocks))
     states = tuple(
@@ -297,52 +336,215 @@ def _run(system: System, n_records: int, log_every: int, params: dict, key: Arra
     outputs = tuple({name: jnp.zeros(s.shape, s.dtype) for name, s in spec.items()} for spec in specs)
     no_tick = jnp.asarray(-1, dtype=int)
     fail = {"failed": jnp.asarray(False), "tick": no_tick, "block": jnp.int32(-1), "code": jnp.int32(0)}
+    updates = [
+        _staged_update(block, params[block.name], states[i], _input_specs(system, i, specs))
+        for i, block in enumerate(blocks)
+    ]
+
+    def run_block(i, k, states, outputs, fail):
+        """Update block ``i`` on tick ``k`` (it is due) in place in the lists; returns ``fail``."""
+        inputs = {name: outputs[src][out] for name, (src, out) in system.sources[i].items()}
+        states[i], outputs[i], code = updates[i](k * system.base_dt, fail["failed"], states[i], outputs[i], inputs)
+        new = code != 0  # only a due update can fail, and only before the first failure
+        return {
+            "failed": fail["failed"] | new,
+            "tick": jnp.where(new, k, fail["tick"]),
+            "block": jnp.where(new, i, fail["block"]),
+            "code": jnp.where(new, code, fail["code"]),
+        }
+
+    n_head, runs = _schedule(system)
+    head_s, head_o = _Packing(states[:n_head]), _Packing(outputs[:n_head])
+    tail_s, tail_o = _Packing(states[n_head:]), _Packing(outputs[n_head:])
+
+    def run_due(d, members, k, states, outputs, fail):
+        """The blocks of one run (consecutive tail blocks of divisor ``d``) on tick ``k``."""
+
+        def due(states, outputs, fail):
+            states, outputs = list(states), list(outputs)
+            for i in members:
+                fail = run_block(i, k, states, outputs, fail)
+            return [states[i] for i in members], [outputs[i] for i in members], fail
+
+        def hold(states, outputs, fail):
+            return [states[i] for i in members], [outputs[i] for i in members], fail
+
+        # the predicate is the tick alone, never batched, so under vmap the cond stays a real branch
+        # and a slow block costs nothing between its updates (a predicate that also read the
+        # per-member failure flag would turn into a select that runs every block on every tick);
+        # a failed member's update is computed and discarded instead
+        new_s, new_o, fail = (due if d == 1 else functools.partial(lax.cond, k % d == 0, due, hold))(
+            states, outputs, fail
+        )
+        for i, s_i, o_i in zip(members, new_s, new_o):
+            states[i], outputs[i] = s_i, o_i
+        return fail
 
     def tick(carry, k):
-        states, outputs, fail = list(carry[0]), list(carry[1]), carry[2]
-        t = k * system.base_dt
-        for i, (block, d) in enumerate(zip(blocks, system.divisors)):
-            inputs = {name: outputs[src][out] for name, (src, out) in system.sources[i].items()}
-            # The predicate is the tick alone, never batched, so under vmap the cond stays a real
-            # branch and a slow block costs nothing between its updates (a predicate that also
-            # read the per-member failure flag would turn into a select that runs every block on
-            # every tick). A failed member's update is computed and discarded instead.
-            update = functools.partial(_update, block, params[block.name], t, fail["failed"])
-            states[i], outputs[i], code = lax.cond(k % d == 0, update, _hold, states[i], outputs[i], inputs)
-            new = code != 0  # only a due update can fail, and only before the first failure
-            fail = {
-                "failed": fail["failed"] | new,
-                "tick": jnp.where(new, k, fail["tick"]),
-                "block": jnp.where(new, i, fail["block"]),
-                "code": jnp.where(new, code, fail["code"]),
-            }
-        return (tuple(states), tuple(outputs), fail), None
+        hs, ho, ts, to, fail = carry
+        states = list(head_s.unpack(hs)) + [None] * (len(blocks) - n_head)
+        outputs = list(head_o.unpack(ho)) + list(tail_o.unpack(to))
+        for i in range(n_head):
+            fail = run_block(i, k, states, outputs, fail)
+        head_outputs = outputs[:n_head]
+
+        def tail(ts, to, fail):
+            states = [None] * n_head + list(tail_s.unpack(ts))
+            outputs = head_outputs + list(tail_o.unpack(to))
+            for d, members in runs:
+                fail = run_due(d, members, k, states, outputs, fail)
+            return tail_s.pack(states[n_head:]), tail_o.pack(outputs[n_head:]), fail
+
+        if runs:
+            divisors = sorted({d for d, _ in runs})
+            any_due = functools.reduce(jnp.logical_or, [k % d == 0 for d in divisors])
+            ts, to, fail = lax.cond(any_due, tail, lambda ts, to, fail: (ts, to, fail), ts, to, fail)
+        return (head_s.pack(states[:n_head]), head_o.pack(head_outputs), ts, to, fail), None
+
+    report_every = max(1, n_records // PROGRESS_REPORTS)
 
     def chunk(carry, r):
         carry, _ = lax.scan(tick, carry, r * log_every + jnp.arange(log_every, dtype=int))
-        return carry, carry[1]
+        lax.cond((r + 1) % report_every == 0,
+                 lambda: jax.debug.callback(_report_progress, (r + 1) * log_every * system.base_dt),
+                 lambda: None)
+        return carry, (carry[1], carry[3])
 
-    carry = (states, outputs, fail)
-    (states, _, fail), records = lax.scan(chunk, carry, jnp.arange(n_records, dtype=int))
+    carry = (head_s.pack(states[:n_head]), head_o.pack(outputs[:n_head]), tail_s.pack(states[n_head:]),
+             tail_o.pack(outputs[n_head:]), fail)
+    (hs, _, ts, _, fail), (ho, to) = lax.scan(chunk, carry, jnp.arange(n_records, dtype=int))
+    states = tuple(head_s.unpack(hs)) + tuple(tail_s.unpack(ts))
+    records = tuple(head_o.unpack(ho)) + tuple(tail_o.unpack(to))
     signals = {f"{b.name}.{name}": v for b, rec in zip(blocks, records) for name, v in rec.items()}
     return dict(zip(system.names, states)), signals, fail
 
 
-def _update(block, params, t, frozen, state, held, inputs):
-    """One ``step`` of ``block`` with its dtypes kept, and its failure code (0 if healthy).
+class _Packing:
+    """Static layout of a pytree of arrays packed into one flat vector per dtype.
 
-    ``frozen``: the run has already failed; the old state and outputs are kept (and code 0).
+    ``pack(tree)`` → ``{dtype name: vector}``; ``unpack(vectors)`` → the tree, where the vectors may
+    carry leading axes (records of a scan: leaves then get the same leading axes). Typed PRNG keys
+    travel as their key data (``jax.random.key_data``) and are wrapped again on unpacking.
     """
-    new_state, new_out = block.step(params, state, inputs, t)
-    new_state = jax.tree.map(lambda new, old: jnp.where(frozen, old, jnp.asarray(new, old.dtype)), new_state, state)
-    new_out = {name: jnp.where(frozen, v, jnp.asarray(new_out[name], v.dtype)) for name, v in held.items()}
-    health = jnp.asarray(block.health(params, new_state), jnp.int32)
-    code = jnp.where(_all_finite(new_state), health, NONFINITE)
-    return new_state, new_out, jnp.where(frozen, jnp.int32(0), code)
+
+    def __init__(self, tree: Any):
+        leaves, self.treedef = jax.tree.flatten(tuple(tree) if isinstance(tree, list) else tree)
+        self.slots = []  # (group, start, size, shape, key impl or None) per leaf
+        sizes: dict[str, int] = {}
+        for x in leaves:
+            impl = None
+            if jnp.issubdtype(x.dtype, jax.dtypes.prng_key):
+                impl = jax.random.key_impl(x)
+                x = jax.random.key_data(x)
+            group = jnp.dtype(x.dtype).name
+            size = math.prod(x.shape)
+            self.slots.append((group, sizes.get(group, 0), size, x.shape, impl))
+            sizes[group] = sizes.get(group, 0) + size
+        self.groups = tuple(sorted(sizes))
+
+    def pack(self, tree: Any) -> dict[str, Array]:
+        parts: dict[str, list] = {g: [] for g in self.groups}
+        tree = tuple(tree) if isinstance(tree, list) else tree  # the blocks' parts travel as lists
+        for (group, _, _, _, impl), x in zip(self.slots, self.treedef.flatten_up_to(tree)):
+            x = jax.random.key_data(x) if impl is not None else jnp.asarray(x)
+            parts[group].append(jnp.ravel(x).astype(group))
+        return {g: jnp.concatenate(v) if len(v) > 1 else v[0] for g, v in parts.items()}
+
+    def unpack(self, vectors: dict[str, Array]) -> Any:
+        leaves = []
+        for group, start, size, shape, impl in self.slots:
+            v = vectors[group]
+            x = v[..., start:start + size].reshape(*v.shape[:-1], *shape)
+            leaves.append(jax.random.wrap_key_data(x, impl=impl) if impl is not None else x)
+        return self.treedef.unflatten(leaves)
 
 
-def _hold(state, held, inputs):
-    return state, held, jnp.int32(0)
+def _schedule(system: System) -> tuple[int, list[tuple[int, tuple[int, ...]]]]:
+    """``(n_head, runs)``: the update structure of one tick.
+
+    The *head* is the ``n_head`` leading blocks with divisor 1 (due on every tick, run
+    unconditionally). The other blocks form *runs*: maximal sequences of consecutive blocks with
+    the same divisor ``d``, ``(d, block indices)`` in list order; a run is one ``lax.cond`` on
+    ``k % d == 0`` (none for ``d = 1``), and all runs together sit in one ``lax.cond`` on "any
+    run due", so a tick on which only the head is due runs the head alone. Every block's code
+    appears once in the compiled program.
+    """
+    divisors = system.divisors
+    n_head = next((i for i, d in enumerate(divisors) if d != 1), len(divisors))
+    runs: list[tuple[int, tuple[int, ...]]] = []
+    for i in range(n_head, len(divisors)):
+        if runs and runs[-1][0] == divisors[i]:
+            runs[-1] = (divisors[i], runs[-1][1] + (i,))
+        else:
+            runs.append((divisors[i], (i,)))
+    return n_head, runs
+
+
+def _input_specs(system: System, i: int, specs: list) -> dict[str, jax.ShapeDtypeStruct]:
+    return {name: specs[src][out] for name, (src, out) in system.sources[i].items()}
+
+
+#: Pre-compute the parameter-only part of every block's step once per run (see _staged_update).
+HOIST_PARAMETER_WORK = True
+
+
+def _staged_update(block, params, state, input_specs):
+    """``update(t, frozen, state, held, inputs) -> (state, outputs, code)``: one ``step`` of
+    ``block`` with its dtypes kept, its health and failure code (0 if healthy; ``frozen``: the run
+    has already failed, the old state and outputs are kept and the code is 0).
+
+    Parameters are constant over a run, so whatever ``step`` and ``health`` compute from the
+    parameters alone (allocation matrices and their pseudo-inverses, mount rotations, mass sums,
+    noise constants …) is the same on every tick. The step is traced once to a jaxpr and split by
+    data dependence (JAX partial evaluation, the machinery behind ``jax.linearize``): the part
+    that depends on the parameters only is evaluated here, once, outside the scan; the tick
+    evaluates the rest with those values as inputs. The arithmetic is the same operations on the
+    same values (results can differ from an unsplit step in the last bits where XLA fuses
+    differently). Falls back to the plain step if the split is not possible.
+    """
+    p_leaves, p_tree = jax.tree.flatten(params)
+
+    def full(p_leaves, state, inputs, t):
+        p = jax.tree.unflatten(p_tree, p_leaves)
+        new_state, new_out = block.step(p, state, inputs, t)
+        new_state = jax.tree.map(lambda new, old: jnp.asarray(new, old.dtype), new_state, state)
+        return new_state, new_out, jnp.asarray(block.health(p, new_state), jnp.int32)
+
+    evaluate = functools.partial(full, p_leaves)
+    if HOIST_PARAMETER_WORK and p_leaves:
+        try:
+            evaluate = _hoisted(full, p_leaves, state, input_specs)
+        except Exception:  # noqa: BLE001  (an exotic primitive: run the plain step)
+            pass
+
+    def update(t, frozen, state, held, inputs):
+        new_state, new_out, health = evaluate(state, inputs, t)
+        new_state = jax.tree.map(lambda new, old: jnp.where(frozen, old, new), new_state, state)
+        new_out = {name: jnp.where(frozen, v, jnp.asarray(new_out[name], v.dtype)) for name, v in held.items()}
+        code = jnp.where(_all_finite(new_state), health, NONFINITE)
+        return new_state, new_out, jnp.where(frozen, jnp.int32(0), code)
+
+    return update
+
+
+def _hoisted(full, p_leaves, state, input_specs):
+    """``full`` split into its parameter-only part, evaluated now, and the per-tick rest."""
+    from jax._src.interpreters import partial_eval as pe
+
+    abstract = functools.partial(jax.tree.map, lambda x: jax.ShapeDtypeStruct(jnp.shape(x), jnp.asarray(x).dtype))
+    t_spec = jax.ShapeDtypeStruct((), jnp.result_type(float))
+    closed, out_shape = jax.make_jaxpr(full, return_shape=True)(abstract(p_leaves), abstract(state), input_specs, t_spec)
+    n_known = len(p_leaves)
+    unknowns = [False] * n_known + [True] * (len(closed.in_avals) - n_known)
+    known, rest, _, _ = pe.partial_eval_jaxpr_nounits(closed, unknowns, instantiate=True)
+    residuals = jax.extend.core.jaxpr_as_fun(known)(*p_leaves)
+    run_rest = jax.extend.core.jaxpr_as_fun(rest)
+    out_tree = jax.tree.structure(out_shape)
+
+    def evaluate(state, inputs, t):
+        return jax.tree.unflatten(out_tree, run_rest(*residuals, *jax.tree.leaves((state, inputs, t))))
+
+    return evaluate
 
 
 def _all_finite(tree: Any) -> Array:
