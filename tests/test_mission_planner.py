@@ -91,7 +91,7 @@ def test_shortest_path_matches_networkx_oracle(tmp_path):
 
 
 def test_lab_route_and_turns(lab, lab_route):
-    assert lab_route.nodes_out == ("base", "elbow_n_e", "tee", "drop_top", "drop_bottom", "elbow_n_w", "target")
+    assert lab_route.nodes_out == ("base", "elbow_n_e", "tee", "drop_top", "drop_bottom", "elbow_n_w", "chamber_in", "target")
     # straight through the tee; four 90° bends each way and the reversal at the target
     names = [n for n, _ in lab_route.turns]
     assert names == ["elbow_n_e", "drop_top", "drop_bottom", "elbow_n_w", "target",

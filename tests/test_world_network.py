@@ -11,7 +11,7 @@ import pytest
 from mauv.io.config import ConfigError
 from mauv.world.network import list_worlds, load_world
 
-MAIN = ["base", "elbow_n_e", "tee", "drop_top", "drop_bottom", "elbow_n_w", "target"]
+MAIN = ["base", "elbow_n_e", "tee", "drop_top", "drop_bottom", "elbow_n_w", "chamber_in", "target"]
 
 
 @pytest.fixture(scope="module")
@@ -143,7 +143,7 @@ def test_route_primitives_are_continuous_out_and_back(lab):
             np.testing.assert_allclose(end, start, atol=1e-12)  # C0
             np.testing.assert_allclose(t_end, t_start, atol=1e-12)  # C1 (no corner on these routes)
     kinds = [lab.primitives[i].kind for i, _ in lab.route_primitives(MAIN)]
-    assert kinds == ["straight", "arc", "straight", "straight"] + ["arc", "straight"] * 3  # no arc at the tee
+    assert kinds == ["straight", "arc", "straight", "straight"] + ["arc", "straight"] * 3 + ["cone", "straight"]  # no arc at the tee; the chamber expander
     assert [lab.primitives[i].kind for i, _ in lab.route_primitives(["tee", "reducer", "dead_end_4in"])] == ["straight", "cone", "straight"]
     # analytic route length: pipes node to node minus (2 R − R π/2) at each of the four 90° bends
     R = 0.24

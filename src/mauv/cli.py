@@ -15,6 +15,7 @@ from rich.table import Table
 
 from mauv.cli_common import console, err, fail
 from mauv.cli_identify import identify_app
+from mauv.cli_mission import mission
 from mauv.core.config import enable_compilation_cache
 from mauv.io.config import ConfigError
 
@@ -29,6 +30,7 @@ bench_app = typer.Typer(help="Benchmarks; figures for docs/benchmarks.md.", no_a
 app.add_typer(design_app, name="design")
 app.add_typer(bench_app, name="bench")
 app.add_typer(identify_app, name="identify")
+app.command("mission")(mission)
 
 
 
@@ -282,6 +284,45 @@ def bench_control(
     mc = result.get("monte_carlo")
     if mc:
         console.print(f"Monte-Carlo ({mc['controller']}, ±{mc['spread']:.0%} damping/added mass): {mc['stable_runs']}/{mc['runs']} stable")
+
+
+@bench_app.command("mission")
+def bench_mission(
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON line.")] = False,
+    world: Annotated[str, typer.Option(help="World flown (default: the lab network).")] = "lab",
+    design: Annotated[str, typer.Option(help="Design flown.")] = "r1",
+    controller: Annotated[str, typer.Option(help="Attitude controller.")] = "segmented",
+    seed: Annotated[int, typer.Option(help="Seed of the headline mission (the speed run uses seed + 1).")] = 0,
+    batch: Annotated[int, typer.Option(min=0, help="Also fly a vmapped batch of this many missions (issue 5: 100).")] = 0,
+    spread: Annotated[float, typer.Option(help="Batch: relative spread of the plant's damping and added mass.")] = 0.1,
+) -> None:
+    """The default mission (issue 5 acceptance): metrics and verdicts, real-time factor of the whole
+    closed loop, and optionally the batch's success and no-contact rates."""
+    from mauv.bench.mission import mission_benchmark
+    from mauv.mission.planner import MissionPlanningError
+
+    enable_compilation_cache()
+    try:
+        result = mission_benchmark(world, design, seed=seed, batch=batch, spread=spread, controller=controller)
+    except (ConfigError, MissionPlanningError, ValueError) as exc:
+        fail(str(exc))
+    if as_json:
+        sys.stdout.write(json.dumps(result, default=float) + "\n")
+        return
+    table = Table(title=f"mission {world} ({result['target']}), {design}, {controller}")
+    table.add_column("check")
+    table.add_column("value", justify="right")
+    table.add_column("bound")
+    table.add_column("passed")
+    for key, c in result["acceptance"]["checks"].items():
+        table.add_row(key, "—" if c["value"] is None else f"{c['value']:.4g}", c["bound"], "yes" if c["passed"] else "[red]no[/]")
+    console.print(table)
+    console.print(f"real-time factor {result['real_time_factor']:.1f}× ({result['simulated_s']:.0f} s simulated), "
+                  f"compilation ≈ {result['compile_s_estimate']:.0f} s")
+    if "batch" in result:
+        b = result["batch"]
+        console.print(f"batch of {b['n']}: success {b['success_rate']:.0%}, no contact {b['no_contact_rate']:.0%}, "
+                      f"wall {b['wall_s']:.0f} s ({b['real_time_factor_batch']:.1f}× real time)")
 
 
 @app.command()

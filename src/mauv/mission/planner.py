@@ -280,6 +280,15 @@ def _pipe_name(graph, u, v) -> str:
     return str(graph.edges[u, v].get("pipe", f"{u}-{v}"))
 
 
+def can_turn_in_place(network, node: str, reach: float, margin: float) -> bool:
+    """Whether a hull whose points lie within ``reach`` (m) of its rotation centre can turn in place
+    at ``node`` (the centre on the node's pipe axis): every pipe at the node has a free radius of at
+    least ``reach + margin``. (At an open end the stop is inset from the end by at least that much,
+    so the closing dome does not matter.)"""
+    graph = network.graph
+    return all(0.5 * network.free_diameter((node, other)) >= reach + margin for other in graph.neighbors(node))
+
+
 def plan_route(network, start: str, target: str, *, hull_diameter: float, hull_length: float,
                margin: float = 0.01) -> Route:
     """Shortest out-and-back route from open end ``start`` to node ``target`` (module docstring).

@@ -96,6 +96,56 @@ class _Piece:
         return _Piece(pts, tans, self.radius[0], self.curvature, self.kind)
 
 
+def bend_shift(bend_radius: float, pipe_radius: float, hull_spheres) -> float:
+    """Inward offset δ (m) of the reference in a bend that maximises a rigid hull's worst wall
+    clearance. The hull (``hull_spheres`` = (centres (S, 3) body m, radii (S,))) is tangent to the
+    arc at its origin, moved δ towards the bend centre; a sphere at axial position x and lateral
+    reach ℓ = √(y² + z²) (any roll: its worst side in the bend plane) sits
+    √((R − δ ± ℓ)² + x²) − R from the centerline circle, so its clearance is
+    ρ − |that| − r. δ is the best of a 0.1 mm grid on [0, ρ). None: no shift."""
+    if hull_spheres is None:
+        return 0.0
+    centres, radii = (np.asarray(a, float) for a in hull_spheres)
+    lateral = np.hypot(centres[:, 1], centres[:, 2])
+    delta = np.arange(0.0, pipe_radius, 1e-4)[:, None]
+    worst = np.full(delta.shape[0], np.inf)
+    for side in (1.0, -1.0):
+        dist = np.hypot(bend_radius - delta + side * lateral, centres[:, 0]) - bend_radius
+        worst = np.minimum(worst, np.min(pipe_radius - np.abs(dist) - radii, axis=1))
+    return float(delta[np.argmax(worst), 0])
+
+
+#: Length (m) over which the bend shift is blended in and out along the straights either side of
+#: an arc (the rigid hull reaches the arc's walls before its origin enters the arc).
+BEND_SHIFT_RAMP = 0.25
+
+
+def shift_bends(points, tangents, curvature, radius, kinds, hull_spheres, ramp: float = BEND_SHIFT_RAMP):
+    """``points`` with every bend's samples moved towards its centre by :func:`bend_shift`, blended
+    in and out over ``ramp`` metres of the adjoining samples (sin² weight). Arc runs are the
+    consecutive samples of kind "arc"; the inward normal is the direction of dt/ds."""
+    pts = np.array(points, float)
+    arc = np.array([k == "arc" for k in kinds])
+    if hull_spheres is None or not arc.any():
+        return pts
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], arc.astype(int), [0]])))
+    offset = np.zeros_like(pts)
+    for a, b in zip(edges[::2], edges[1::2]):  # samples a … b−1 are one arc
+        run = slice(a, b)
+        inward = np.gradient(tangents[run], axis=0) if b - a > 2 else np.zeros((b - a, 3))
+        inward = inward / np.maximum(np.linalg.norm(inward, axis=1, keepdims=True), 1e-12)
+        delta = bend_shift(1.0 / curvature[a], float(np.min(radius[run])), hull_spheres)
+        offset[run] += delta * inward
+        for end, n_end in ((a, inward[0]), (b - 1, inward[-1])):
+            d = np.abs(s - s[end])
+            near = (~arc) & (d < ramp)
+            side = (np.arange(len(s)) < a) if end == a else (np.arange(len(s)) >= b)
+            w = np.where(near & side, np.cos(0.5 * math.pi * d / ramp) ** 2, 0.0)
+            offset += (delta * w)[:, None] * n_end
+    return pts + offset
+
+
 def _sample_primitive(prim, forward: bool, spacing: float) -> _Piece:
     n = max(1, int(math.ceil(prim.length / spacing - 1e-9)))
     s = np.linspace(0.0, prim.length, n + 1)
@@ -179,7 +229,8 @@ def speed_profile(s: np.ndarray, cap: np.ndarray, accel: float) -> np.ndarray:
 
 def build_reference(network, route, *, cruise_speed: float = 0.3, bend_speed: float = 0.2, accel: float = 0.1,
                     lateral_accel: float = 0.05, return_speed: float | None = None, junction_stop: bool = True,
-                    spacing: float = 0.01, end_inset: float | None = None, pad_to: int | None = None) -> Reference:
+                    spacing: float = 0.01, end_inset: float | None = None, pad_to: int | None = None,
+                    turn_at_target: bool = False, hull_spheres=None) -> Reference:
     """Dense out-and-back reference of ``route`` on ``network`` (module docstring).
 
     Speeds in m/s, ``accel`` and ``lateral_accel`` in m/s², ``spacing`` in m (≤ 1 cm by default).
@@ -187,7 +238,11 @@ def build_reference(network, route, *, cruise_speed: float = 0.3, bend_speed: fl
     launch point and an open-end target), default L/2 + margin of the route's hull: the whole hull
     stays inside the pipe (the world closes open ends with domes). The vehicle is launched at
     ``position[0]`` heading along ``tangent[0]``. ``pad_to``: total rows K (≥ the route's samples;
-    None: no padding).
+    None: no padding). ``turn_at_target``: the vehicle turns 180° in place at the target and
+    returns nose first (only where the target's pipe is wide enough, see
+    :func:`mauv.mission.planner.can_turn_in_place`); otherwise the return leg is flown in reverse.
+    ``hull_spheres`` = (centres (S, 3) body m, radii (S,)), the hull's contact spheres: in bends the
+    reference moves inward by :func:`bend_shift`, where the rigid hull has its largest clearance.
     """
     for key, value in (("cruise_speed", cruise_speed), ("bend_speed", bend_speed), ("accel", accel),
                        ("lateral_accel", lateral_accel), ("spacing", spacing)):
@@ -208,6 +263,7 @@ def build_reference(network, route, *, cruise_speed: float = 0.3, bend_speed: fl
     legs = []
     for segments, nodes in zip(route.segments, (route.nodes_out, route.nodes_back)):
         legs.append(_leg(network, route, segments, nodes, spacing, junction_stop, inset(nodes[0]), inset(nodes[-1])))
+    legs = [(shift_bends(leg[0], leg[1], leg[3], leg[2], leg[4], hull_spheres),) + tuple(leg[1:]) for leg in legs]
     pts = np.concatenate([legs[0][0], legs[1][0]])
     tans = np.concatenate([legs[0][1], legs[1][1]])
     tans = tans / np.linalg.norm(tans, axis=1, keepdims=True)
@@ -219,7 +275,9 @@ def build_reference(network, route, *, cruise_speed: float = 0.3, bend_speed: fl
     stop[n_out - 1] = 1.0  # the target: stop, then back in reverse
     stop[-1] = 1.0
     leg = np.concatenate([np.zeros(n_out), np.ones(len(pts) - n_out)])
-    heading = np.where(leg > 0, -1.0, 1.0)
+    # return in reverse, or — where the target's pipe lets the hull turn in place — nose first
+    # after a 180° turn at the target stop (the guidance turns to the next sample's heading)
+    heading = np.where((leg > 0) & (not turn_at_target), -1.0, 1.0)
     s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
     cap = np.where(leg > 0, return_speed, cruise_speed)
     curve = curv > 0

@@ -1,0 +1,299 @@
+"""Mission runner: world → route → reference → the SITL closed loop in the pipe → metrics.
+
+:func:`prepare_mission` does everything that can fail on bad input *before* any simulation: load
+the world (:func:`mauv.world.network.load_world`), the design, the sensor suite and the
+controller; plan the out-and-back route (:func:`mauv.mission.planner.plan_route`, which rejects
+unknown, unreachable or too-narrow targets naming the node or pipe); build the reference
+(:func:`mauv.mission.reference.build_reference`) and wire the closed loop
+(:func:`mauv.sim.sitl.sitl_system` with the world-aware plant
+:class:`~mauv.world.plant.WorldPlantBlock` and the guidance block
+:class:`~mauv.control.guidance.GuidanceBlock`). The loop is the SITL one: noisy sensors →
+attitude EKF + velocity/position estimator → guidance (estimated pose only) → controller →
+plant; nothing but the sensors reads the plant's state.
+
+:func:`run_mission` flies one mission; :func:`run_mission_batch` flies ``n`` of them in one
+``vmap`` with different noise seeds and each plant's damping and added mass scaled by
+U(1 − spread, 1 + spread) per axis (the controllers and estimators keep the nominal model).
+
+Duration. The scan length is static, so the run lasts :attr:`Mission.duration_s`: the reference's
+travel time (∫ ds / max(v, v_min)) plus a turn allowance per stop, times a margin. After
+``guidance.done`` the vehicle holds its end point; the metrics use the log up to that moment.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time as _time
+from pathlib import Path
+from typing import Any, Callable
+
+import jax
+import numpy as np
+
+
+#: Default sensor suite of a mission: the consumer preset with a calibrated IMU (a vehicle is
+#: calibrated before it is sent into a pipe: gyro bias at rest, six-position accelerometer,
+#: hard/soft-iron magnetometer), see :data:`mauv.bench.estimation.CALIBRATED_RESIDUALS`.
+DEFAULT_SUITE = "consumer"
+#: The in-pipe localisation fix that stands in for the structured-light pose of thesis ch. 8 (issue
+#: 6) until perception lands: the suite's generic position sensor re-parameterised. assumed: 3 mm
+#: 1σ per axis at 25 Hz — the light cones on the wall fix the radial position to the millimetre
+#: level at camera rate (25 fps, one frame of latency); 2 % of frames lost (glare, bubbles).
+IN_PIPE_FIX = {"rate_hz": 25.0, "noise_m": 0.003, "latency_s": 0.04, "dropout_probability": 0.02}
+LOCALISATION = ("in-pipe", "suite")
+LOG_RATE_HZ = 50.0
+#: Guidance gains of a mission (keys of :func:`mauv.control.guidance.guidance_params`).
+GUIDANCE_TUNING: dict = {}
+GUIDANCE_RATE_HZ = 50.0
+#: Travel-time allowances of the duration estimate (module docstring).
+MIN_SPEED_M_S = 0.05
+TURN_ALLOWANCE_S = 12.0
+DURATION_MARGIN = 1.3
+START_ALLOWANCE_S = 5.0
+
+
+@dataclasses.dataclass(frozen=True)
+class Mission:
+    """A prepared mission: everything needed to fly it (no simulation has run yet)."""
+
+    world: Any            # mauv.world.network.Network
+    design_name: str
+    design: Any           # mauv.vehicle.design.Design
+    vehicle: Any          # VehicleParams of the plant (nominal)
+    suite: Any            # SensorSuite
+    ctrl: Any             # ControllerSet
+    route: Any            # mauv.mission.planner.Route
+    reference: Any        # mauv.mission.reference.Reference
+    system: Any           # mauv.sim.system.System
+    params: dict
+    start: str
+    target: str
+    controller: str
+    duration_s: float
+    options: dict
+
+    @property
+    def route_length_m(self) -> float:
+        return float(self.route.length)
+
+
+def in_pipe_suite(suite):
+    """``suite`` with its position sensor set to :data:`IN_PIPE_FIX` (enabled, position only)."""
+    from mauv.sensors.suite import suite_from_dict
+
+    data = suite.model_dump()
+    data["position"].update(enabled=True, attitude=False, attitude_noise_deg=0.0, **IN_PIPE_FIX)
+    return suite_from_dict(data, f"{suite.source} (in-pipe localisation fix: {IN_PIPE_FIX})")
+
+
+def hull_envelope(design) -> tuple[float, float]:
+    """(length, diameter) in m of the rigid body the planner must fit through the network: the
+    axial extent and twice the largest radial reach of the contact spheres (hull, thruster ducts,
+    fins: :func:`mauv.world.hull.vehicle_spheres`), not just the spheroid's 2a × 2b."""
+    from mauv.world.hull import vehicle_spheres
+
+    centres, radii = (np.asarray(a) for a in vehicle_spheres(design))
+    length = float(np.max(centres[:, 0] + radii) - np.min(centres[:, 0] - radii))
+    diameter = 2.0 * float(np.max(np.hypot(centres[:, 1], centres[:, 2]) + radii))
+    return length, diameter
+
+
+def turning_reach(design) -> float:
+    """Largest distance (m) of a contact-sphere surface point from the body origin: the radius the
+    hull sweeps when it turns in place about any axis through the origin."""
+    from mauv.world.hull import vehicle_spheres
+
+    centres, radii = (np.asarray(a) for a in vehicle_spheres(design))
+    return float(np.max(np.linalg.norm(centres, axis=1) + radii))
+
+
+def travel_time_estimate(reference) -> float:
+    """Seconds to fly ``reference`` at its speed profile (floored at :data:`MIN_SPEED_M_S`) plus
+    :data:`TURN_ALLOWANCE_S` per stop and :data:`START_ALLOWANCE_S`."""
+    n = int(reference.n)
+    s = np.asarray(reference.s)[:n]
+    v = np.maximum(np.asarray(reference.speed)[:n], MIN_SPEED_M_S)
+    ds = np.diff(s)
+    travel = float(np.sum(ds / (0.5 * (v[1:] + v[:-1]))))
+    stops = int(np.sum(np.asarray(reference.stop)[:n] > 0.5))
+    return travel + TURN_ALLOWANCE_S * stops + START_ALLOWANCE_S
+
+
+def prepare_mission(
+    world: str | Path = "lab",
+    design: str | Path = "r1",
+    target: str | None = None,
+    *,
+    start: str | None = None,
+    suite: str | Path = DEFAULT_SUITE,
+    imu_calibrated: bool = True,
+    controller: str = "segmented",
+    material: str = "pla",
+    flow: bool = True,
+    cruise_speed: float = 0.3,
+    margin_m: float = 0.01,
+    localisation: str = "in-pipe",
+    guidance_options: dict | None = None,
+) -> Mission:
+    """Load, plan and wire a mission (module docstring); raises before any simulation on bad input.
+
+    Errors: :class:`mauv.io.config.ConfigError` (world, design, suite or controller files),
+    :class:`mauv.mission.planner.MissionPlanningError` (start/target unknown, unreachable, or only
+    reachable through pipes, bends or turns the hull does not pass), ``ValueError`` (options).
+    ``localisation``: "in-pipe" replaces the suite's position sensor by :data:`IN_PIPE_FIX`;
+    "suite" flies the suite's own position fix.
+    """
+    from mauv.bench.estimation import calibrated_suite
+    from mauv.control.config import load_controller
+    from mauv.control.guidance import GuidanceBlock, guidance_params
+    from mauv.mission.planner import MissionPlanningError, can_turn_in_place, plan_route
+    from mauv.mission.reference import build_reference, start_pose
+    from mauv.sensors.suite import load_suite
+    from mauv.sim import sitl
+    from mauv.vehicle.design import build_params, load_design
+    from mauv.world.network import load_world
+    from mauv.world.hull import vehicle_spheres
+    from mauv.world.plant import WorldPlantBlock, world_plant_params
+
+    if localisation not in LOCALISATION:
+        raise ValueError(f"localisation {localisation!r}: allowed {', '.join(LOCALISATION)}")
+    if controller not in ("segmented", "full", "model_based", "px4"):
+        raise ValueError(f"controller {controller!r}: allowed segmented, full, model_based, px4")
+    network = load_world(world)
+    start = start or network.start
+    target = target or network.target
+    if start is None or target is None:
+        raise MissionPlanningError(f"world {network.name!r} names no default {'start' if start is None else 'target'}:"
+                                   f" give one of its nodes ({', '.join(sorted(map(str, network.graph.nodes)))})")
+    spec = load_design(design)
+    vp = build_params(spec)
+    length, diameter = hull_envelope(spec)
+    route = plan_route(network, start, target, hull_diameter=diameter, hull_length=length, margin=margin_m)
+    turn = can_turn_in_place(network, target, turning_reach(spec), margin_m)
+    reference = build_reference(network, route, cruise_speed=cruise_speed, turn_at_target=turn,
+                                hull_spheres=vehicle_spheres(spec))
+    sensors = load_suite(suite)
+    if imu_calibrated:
+        sensors = calibrated_suite(sensors)
+    if localisation == "in-pipe":
+        sensors = in_pipe_suite(sensors)
+    ctrl = load_controller(spec.design.name, vp)
+    p0, q0 = start_pose(reference)
+    plant = WorldPlantBlock("plant", rate_hz=sitl.PLANT_RATE_HZ)
+    plant_params = world_plant_params(vp, network, spec, material=material, flow=flow,
+                                      dt=1.0 / sitl.PLANT_RATE_HZ, start_position=p0, start_attitude=q0)
+    guidance = GuidanceBlock("guidance", rate_hz=GUIDANCE_RATE_HZ)
+    gparams = guidance_params(reference, hull_radius=0.5 * diameter, rate_hz=GUIDANCE_RATE_HZ,
+                              **{**GUIDANCE_TUNING, **(guidance_options or {})})
+    system, params = sitl.sitl_system(vp, sensors, ctrl, controller, plant=plant, plant_params=plant_params,
+                                      guidance=guidance, guidance_params=gparams)
+    assert not sitl.controller_inputs_from_plant(system), "a controller or estimator reads the plant's state"
+    log_period = 1.0 / LOG_RATE_HZ
+    duration = math.ceil(DURATION_MARGIN * travel_time_estimate(reference) / log_period) * log_period
+    return Mission(world=network, design_name=str(design), design=spec, vehicle=vp, suite=sensors, ctrl=ctrl,
+                   route=route, reference=reference, system=system, params=params, start=start, target=target,
+                   controller=controller, duration_s=duration,
+                   options={"suite": str(suite), "imu_calibrated": imu_calibrated, "material": material, "flow": flow,
+                            "cruise_speed_m_s": cruise_speed, "margin_m": margin_m,
+                            "localisation": localisation,
+                            "return": "nose first after a turn at the target" if turn else "in reverse"})
+
+
+def _log_every(mission: Mission) -> int:
+    return int(round(mission.system.base_dt ** -1 / LOG_RATE_HZ))
+
+
+@dataclasses.dataclass
+class MissionRun:
+    """One flown mission: the (truncated-at-done) log, contact events and the spec-sheet metrics."""
+
+    result: Any           # SimResult (the whole run)
+    time: np.ndarray      # (T,) up to the end of the mission
+    signals: dict         # the log up to the end of the mission
+    events: list
+    metrics: dict
+    wall_s: float
+
+
+def _evaluate(mission: Mission, result, wall_s: float) -> MissionRun:
+    from mauv.mission.metrics import mission_metrics
+    from mauv.world.contact import contact_events
+
+    t = np.asarray(result.time)
+    signals = {k: np.asarray(v) for k, v in result.signals.items()}
+    done = np.flatnonzero(signals["guidance.done"] > 0.5)
+    end = int(done[0]) + 1 if done.size else len(t)
+    t, signals = t[:end], {k: v[:end] for k, v in signals.items()}
+    events = contact_events(t, signals, mission.world)
+    ref = mission.reference
+    n = int(ref.n)
+    target_index = int(ref.target_index)
+    metrics = mission_metrics(t, signals, route_length=mission.route_length_m,
+                              reference_speed_nominal=float(ref.cruise_speed), events=events,
+                              target_position=np.asarray(ref.position)[target_index],
+                              home_position=np.asarray(ref.position)[n - 1])
+    metrics["simulated_s"] = float(result.time[-1]) if len(result.time) else 0.0
+    metrics["wall_s"] = wall_s
+    return MissionRun(result=result, time=t, signals=signals, events=list(events), metrics=metrics, wall_s=wall_s)
+
+
+def evaluate_partial(mission: Mission, result, wall_s: float) -> MissionRun:
+    """The :class:`MissionRun` of a diverged run's log (up to the failure)."""
+    return _evaluate(mission, result, wall_s)
+
+
+def run_mission(mission: Mission, seed: int = 0, progress: Callable[[float], None] | None = None) -> MissionRun:
+    """Fly ``mission`` once; raises :class:`~mauv.sim.runner.SimulationDiverged` (with the log so far).
+
+    ``progress(t_s)`` is called with the simulated time as the compiled run advances.
+    """
+    from mauv.sim.runner import simulate
+
+    start = _time.perf_counter()
+    result = simulate(mission.system, mission.params, mission.duration_s, jax.random.PRNGKey(seed),
+                      log_every=_log_every(mission), progress=progress)
+    return _evaluate(mission, result, _time.perf_counter() - start)
+
+
+def perturbed_plant_params(mission: Mission, n: int, spread: float, seed: int):
+    """``n`` world-plant parameter sets (leading batch axis) with the plant's damping and added
+    mass scaled per axis by U(1 − spread, 1 + spread) (:func:`mauv.bench.control.perturbed_plants`),
+    and the factors (n, 2, 6)."""
+    from mauv.bench.control import perturbed_plants
+    from mauv.core.pytree import replace
+
+    plants, factors = perturbed_plants(mission.vehicle, n, spread, seed)
+    base = mission.params["plant"]
+    world = jax.tree_util.tree_map(lambda x: np.broadcast_to(np.asarray(x), (n, *np.shape(x))).copy(), base.world)
+    return replace(base, vehicle=plants, world=world), factors
+
+
+def run_mission_batch(mission: Mission, n: int, *, seed: int = 0, spread: float = 0.1,
+                      progress: Callable[[float], None] | None = None) -> dict:
+    """Fly ``n`` missions in one vmapped run (module docstring); returns per-run metrics + summary."""
+    from mauv.mission.metrics import batch_summary
+    from mauv.sim.runner import simulate_batch
+
+    if n < 1 or not 0.0 <= spread < 1.0:
+        raise ValueError(f"batch: n = {n} (allowed ≥ 1), spread = {spread} (allowed 0 ≤ spread < 1)")
+    params = dict(mission.params)
+    params["plant"], factors = perturbed_plant_params(mission, n, spread, seed)
+    shared = [b.name for b in mission.system.blocks if b.name != "plant"]
+    keys = jax.random.split(jax.random.PRNGKey(seed), n)
+    start = _time.perf_counter()
+    result = simulate_batch(mission.system, params, mission.duration_s, keys, log_every=_log_every(mission),
+                            shared=shared, progress=progress)
+    wall = _time.perf_counter() - start
+    runs = []
+    failed = np.asarray(result.status.failed)
+    for i in range(n):
+        member = result.member(i)
+        if bool(failed[i]):
+            runs.append({"diverged": True, "failure": member.failure_message(), "success": False,
+                         "factors": factors[i].tolist()})
+        else:
+            run = _evaluate(mission, member, wall / n)
+            runs.append({**run.metrics, "diverged": False, "factors": factors[i].tolist()})
+    return {"runs": runs, "summary": batch_summary(runs), "wall_s": wall, "n": n, "spread": spread, "seed": seed,
+            "simulated_s_per_run": mission.duration_s}

@@ -1,0 +1,122 @@
+"""`mauv mission` end to end: planning errors before any simulation, one short mission flown in SITL."""
+
+import json
+
+import pytest
+from typer.testing import CliRunner
+
+from mauv.cli import app
+from mauv.mission.planner import MissionPlanningError
+from mauv.mission.runner import prepare_mission, travel_time_estimate
+from mauv.sim import sitl
+from mauv.sim.log import read_parquet
+
+runner = CliRunner()
+
+SHORT_PIPE = """
+[world]
+name = "short"
+description = "1.6 m straight 160 mm ID pipe"
+start = "a"
+target = "b"
+[[node]]
+name = "a"
+position_m = [0.0, 0.0, 1.0]
+[[node]]
+name = "b"
+position_m = [1.6, 0.0, 1.0]
+[[pipe]]
+name = "p"
+from = "a"
+to = "b"
+inner_diameter_mm = 160.0
+"""
+
+
+def test_targets_the_vehicle_cannot_reach_fail_before_simulating():
+    with pytest.raises(MissionPlanningError, match="branch_4in"):
+        prepare_mission("lab", "r1", "dead_end_4in")
+    with pytest.raises(MissionPlanningError, match="nowhere"):
+        prepare_mission("lab", "r1", "nowhere")
+
+
+def test_cli_reports_planning_errors_with_exit_code_2(tmp_path):
+    result = runner.invoke(app, ["mission", "--target", "dead_end_4in", "--out", str(tmp_path)])
+    assert result.exit_code == 2
+    assert "branch_4in" in result.output
+    assert not any(tmp_path.iterdir())  # nothing simulated, nothing written
+
+
+def test_mission_system_is_sitl_and_lasts_long_enough():
+    m = prepare_mission("lab")
+    assert not sitl.controller_inputs_from_plant(m.system)
+    assert m.system.connections["guidance.position"] == "nav.position"
+    # the scan must outlast the reference's own travel time (cruise 0.3 m/s over ≈ 56 m)
+    assert m.duration_s >= travel_time_estimate(m.reference) >= m.route_length_m / 0.3
+
+
+def test_short_mission_flies_there_and_back_and_writes_the_run_folder(tmp_path):
+    world = tmp_path / "short.toml"
+    world.write_text(SHORT_PIPE)
+    result = runner.invoke(app, ["mission", "--world", str(world), "--out", str(tmp_path / "runs")])
+    assert result.exit_code == 0, result.output
+    (folder,) = (tmp_path / "runs").iterdir()
+    summary = json.loads((folder / "summary.json").read_text())
+    m = summary["metrics"]
+    assert m["reached_target"] and m["returned"] and m["success"]
+    # the true hull never leaves the water, the radial error stays inside the centred clearance
+    assert m["radial_error_max_mm"] < 20.0
+    assert m["min_wall_clearance_mm"] > -2.0
+    html = (folder / "report.html").read_text()
+    assert "plotly" in html and "Specification" in html or "specification" in html
+    log = read_parquet(folder / "log.parquet")
+    assert any(c.startswith("plant.clearance") for c in log) and any(c.startswith("guidance.progress") for c in log)
+
+
+def _hull_clearance_along(mission):
+    """Min wall clearance (m) of the contact spheres with the body origin on each reference sample,
+    body x along the tangent (any roll: spheres are checked at 8 roll angles), by the world's query."""
+    import numpy as np
+
+    from mauv.core import quaternion as quat
+    from mauv.control.guidance import level_attitude
+    from mauv.world.geometry import query
+    from mauv.world.hull import vehicle_spheres
+
+    ref = mission.reference
+    n = int(ref.n)
+    centres, radii = (np.asarray(a) for a in vehicle_spheres(mission.design))
+    worst = np.inf
+    for i in range(0, n, 3):
+        x = np.asarray(ref.heading_sign[i]) * np.asarray(ref.tangent[i])
+        q, _ = level_attitude(x, np.array([0.0, 1.0, 0.0]))
+        for roll in np.linspace(0.0, np.pi, 8, endpoint=False):
+            qr = quat.multiply(np.asarray(q), np.asarray(quat.from_euler(roll, 0.0, 0.0)))
+            pts = np.asarray(ref.position[i]) + np.asarray(quat.rotate(np.asarray(qr)[None], centres))
+            worst = min(worst, float(np.min(np.asarray(query(mission.world.geometry, pts).clearance) - radii)))
+    return worst
+
+
+def test_lab_reference_keeps_the_rigid_hull_off_the_walls_in_bends():
+    """Along the lab reference (bends shifted inward by mauv.mission.reference.bend_shift) the hull's
+    contact spheres keep ≥ 8 mm from every wall by the world's own wall query; centred on the
+    centerline the ducts would come within 2 mm of the outer wall of the 240 mm bends."""
+    from mauv.mission.reference import bend_shift
+    from mauv.world.hull import vehicle_spheres
+
+    m = prepare_mission("lab")
+    assert _hull_clearance_along(m) >= 0.008
+    spheres = vehicle_spheres(m.design)
+    assert 0.005 < bend_shift(0.24, 0.08, spheres) < 0.015
+
+
+def test_return_is_nose_first_where_the_target_lets_the_hull_turn():
+    import numpy as np
+
+    lab = prepare_mission("lab")  # the target is an inspection chamber (300 mm)
+    straight = prepare_mission("straight")  # 160 mm to the end: no room to turn
+    n_lab, n_st = int(lab.reference.n), int(straight.reference.n)
+    assert np.all(np.asarray(lab.reference.heading_sign)[:n_lab] == 1.0)
+    back = np.asarray(straight.reference.leg)[:n_st] > 0.5
+    assert np.all(np.asarray(straight.reference.heading_sign)[:n_st][back] == -1.0)
+    assert lab.options["return"].startswith("nose first") and straight.options["return"] == "in reverse"
