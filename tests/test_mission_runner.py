@@ -120,3 +120,25 @@ def test_return_is_nose_first_where_the_target_lets_the_hull_turn():
     back = np.asarray(straight.reference.leg)[:n_st] > 0.5
     assert np.all(np.asarray(straight.reference.heading_sign)[:n_st][back] == -1.0)
     assert lab.options["return"].startswith("nose first") and straight.options["return"] == "in reverse"
+
+
+def test_vertical_pipe_rolls_to_the_exit_pipes_level_axis():
+    """In the lab's 1.5 m drop the body y set-point is the level axis of the pipe after the drop:
+    going down (east → down → north) starboard must end east; coming up (south → up → west) north."""
+    import numpy as np
+
+    from mauv.mission.reference import roll_axes
+
+    m = prepare_mission("lab")
+    r, n = m.reference, int(m.reference.n)
+    x = np.asarray(r.tangent)[:n] * np.asarray(r.heading_sign)[:n, None]
+    vertical = np.abs(x[:, 2]) > 0.866
+    leg = np.asarray(r.leg)[:n]
+    axes = np.asarray(r.roll_axis)[:n]
+    np.testing.assert_allclose(axes[vertical & (leg == 0)], [[0.0, 1.0, 0.0]] * int(np.sum(vertical & (leg == 0))), atol=1e-12)
+    np.testing.assert_allclose(axes[vertical & (leg == 1)], [[1.0, 0.0, 0.0]] * int(np.sum(vertical & (leg == 1))), atol=1e-12)
+    # away from the vertical: the level axis ẑ × x, orthogonal to x and horizontal
+    level = ~vertical
+    np.testing.assert_allclose(np.sum(axes[level] * x[level], 1), 0.0, atol=1e-9)
+    np.testing.assert_allclose(axes[level][:, 2], 0.0, atol=1e-12)
+    assert roll_axes(np.array([[0.0, 0.0, 1.0]]), np.array([0])).shape == (1, 3)

@@ -28,8 +28,10 @@ Law, per update (period h = 1/rate_hz):
    ahead, so the lagging attitude loop turns into a bend on time). The desired body x axis is
    ``heading_sign``·m (reverse travel points the stern along m). The attitude set-point has
    that x axis and zero roll (body y horizontal: y ∝ ẑ_NED × x); within 60° of the vertical the
-   y axis blends continuously into the previous set-point's y (parallel transport), so vertical
-   pipes have a defined roll.
+   y axis blends continuously into the reference's ``roll_axis`` (the level axis of the pipe
+   after the vertical one, :func:`mauv.mission.reference.roll_axes`; the previous set-point's y
+   for a reference without one), so vertical pipes have a defined roll and the vehicle leaves
+   them already rolled for the next pipe.
 3. **Speed** (thesis §5.3.1: "prioritise the concentric path and penalise surge motion when out of
    alignment … motion speed reduction as the vehicle deviates away from the concentric centre"):
    v = v_ref(s) · [f_min + (1 − f_min) · f_r · f_α] with f_r = max(0, 1 − (‖e_slow‖/c)²), e_slow
@@ -316,7 +318,9 @@ def guidance_step(params: GuidanceParams, state: GuidanceState, position, attitu
     v = jnp.where(turning | done | ~valid, 0.0, v)
     surge = sign * v
 
-    q_sp, y_new = level_attitude(x_d, state.y_prev)
+    # near the vertical the roll follows the reference's roll axis (the exit pipe's level axis)
+    hint = ref.roll_axis[jb] if ref.roll_axis is not None else state.y_prev
+    q_sp, y_new = level_attitude(x_d, hint)
 
     # ILOS integral at the LOS loop's own rate |v|/Δ (so k_i is a fraction of the loop bandwidth
     # at every speed; a fixed-rate integral sits at the crossover of a slow reverse leg)

@@ -53,7 +53,9 @@ class Reference:
     (K,) 1/m; ``next_stop`` (K,) int32 index of the first stop at or after each sample; ``n``
     int32 number of route samples; ``target_index`` int32 the sample where the vehicle stops at the
     target (the last outbound sample: ``position[target_index]`` is the arrival point, inset from an
-    open-end target); ``cruise_speed`` m/s (the outbound cap).
+    open-end target); ``cruise_speed`` m/s (the outbound cap); ``roll_axis`` (K, 3) the body y
+    axis the attitude set-point turns to where the hull points within 30° of the vertical (see
+    :func:`roll_axes`).
     """
 
     s: Array
@@ -69,6 +71,7 @@ class Reference:
     n: Array
     target_index: Array
     cruise_speed: Array
+    roll_axis: Array = None
 
 
 class _Piece:
@@ -216,6 +219,43 @@ def _leg(network, route, segments, nodes, spacing: float, junction_stop: bool, h
     return (np.array(pts), np.array(tans), np.array(rad), np.array(curv), kinds, np.array(stops))
 
 
+#: |x · down| above which a heading counts as near-vertical (30° from the vertical).
+NEAR_VERTICAL = math.cos(math.radians(30.0))
+
+
+def roll_axes(headings, leg) -> np.ndarray:
+    """Body y axis of the zero-roll set-point per sample, for headings x (K, 3, body x in NED).
+
+    Away from the vertical it is the level axis ŷ = ẑ_NED × x / ‖·‖. A near-vertical heading
+    (|x·ẑ| > cos 30°) has no level axis; there the set-point rolls to the level axis of the next
+    non-vertical heading on the same leg (the previous one at a leg's end), so the vehicle comes
+    out of a vertical pipe already rolled for the pipe it enters: the roll happens where it is
+    free (about the vertical, no restoring moment), not in the exit bend."""
+    x = np.asarray(headings, float)
+    down = np.array([0.0, 0.0, 1.0])
+    y = np.cross(down, x)
+    norm = np.linalg.norm(y, axis=1)
+    level = np.abs(x @ down) <= NEAR_VERTICAL
+    y = np.where(norm[:, None] > 1e-12, y / np.where(norm > 1e-12, norm, 1.0)[:, None], np.array([0.0, 1.0, 0.0]))
+    out = y.copy()
+    leg = np.asarray(leg)
+    for value in np.unique(leg):
+        idx = np.flatnonzero(leg == value)
+        nxt = None
+        for i in idx[::-1]:  # next level sample ahead
+            if level[i]:
+                nxt = i
+            elif nxt is not None:
+                out[i] = y[nxt]
+        prev = None
+        for i in idx:  # at the leg's end: the previous level sample
+            if level[i]:
+                prev = i
+            elif prev is not None and not any(level[j] for j in idx[idx > i]):
+                out[i] = y[prev]
+    return out
+
+
 def speed_profile(s: np.ndarray, cap: np.ndarray, accel: float) -> np.ndarray:
     """Largest speeds v ≤ cap with |v_i² − v_{i−1}²| ≤ 2 a (s_i − s_{i−1}) (forward + backward pass)."""
     v = np.array(cap, float)
@@ -302,7 +342,9 @@ def build_reference(network, route, *, cruise_speed: float = 0.3, bend_speed: fl
         tail = np.repeat(a[-1:], pad, axis=0) if value is None else np.full((pad,) + a.shape[1:], value, a.dtype)
         return np.concatenate([a, tail])
 
+    roll_axis = roll_axes(heading[:, None] * tans, leg)
     return Reference(s=padded(s), position=padded(pts), tangent=padded(tans), heading_sign=padded(heading),
+                     roll_axis=padded(roll_axis),
                      speed=padded(speed, 0.0), radius=padded(rad), stop=padded(stop, 1.0), leg=padded(leg),
                      curvature=padded(curv), next_stop=np.concatenate([next_stop, n + np.arange(pad, dtype=np.int32)]),
                      n=np.asarray(n, np.int32), target_index=np.asarray(n_out - 1, np.int32),

@@ -43,8 +43,14 @@ DEFAULT_SUITE = "consumer"
 IN_PIPE_FIX = {"rate_hz": 25.0, "noise_m": 0.003, "latency_s": 0.04, "dropout_probability": 0.02}
 LOCALISATION = ("in-pipe", "suite")
 LOG_RATE_HZ = 50.0
-#: Guidance gains of a mission (keys of :func:`mauv.control.guidance.guidance_params`).
-GUIDANCE_TUNING: dict = {}
+#: Guidance gains of a mission (keys of :func:`mauv.control.guidance.guidance_params`): the tangent
+#: is read 0.3 s of travel ahead — the attitude loop lags a bend's yaw rate by ≈ 0.27 s in SITL
+#: (5–8° at 26 °/s in the lab's bends at 0.11 m/s), more than its nominal 3T = 0.18 s.
+GUIDANCE_TUNING: dict = {"attitude_lead": 0.3}
+#: Reference options of a mission (keys of :func:`mauv.mission.reference.build_reference`): bends
+#: at a_lat = 0.01 m/s², i.e. 0.049 m/s (yaw rate 12 °/s) in the 240 mm bends, so the yaw lag of
+#: the attitude loop stays ≈ 2° and the rigid hull keeps off the walls.
+REFERENCE_TUNING: dict = {"lateral_accel": 0.01}
 GUIDANCE_RATE_HZ = 50.0
 #: Travel-time allowances of the duration estimate (module docstring).
 MIN_SPEED_M_S = 0.05
@@ -172,7 +178,7 @@ def prepare_mission(
     route = plan_route(network, start, target, hull_diameter=diameter, hull_length=length, margin=margin_m)
     turn = can_turn_in_place(network, target, turning_reach(spec), margin_m)
     reference = build_reference(network, route, cruise_speed=cruise_speed, turn_at_target=turn,
-                                hull_spheres=vehicle_spheres(spec))
+                                hull_spheres=vehicle_spheres(spec), **REFERENCE_TUNING)
     sensors = load_suite(suite)
     if imu_calibrated:
         sensors = calibrated_suite(sensors)
