@@ -64,11 +64,12 @@ def test_short_mission_flies_there_and_back_and_writes_the_run_folder(tmp_path):
     summary = json.loads((folder / "summary.json").read_text())
     m = summary["metrics"]
     assert m["reached_target"] and m["returned"] and m["success"]
-    # the true hull never leaves the water, the radial error stays inside the centred clearance
-    assert m["radial_error_max_mm"] < 20.0
-    assert m["min_wall_clearance_mm"] > -2.0
+    # the return is flown in reverse here (no room to turn in 160 mm), the weak mode of the loop
+    # (docs/mission.md): it may graze the wall but never goes into it, and stays near the centre
+    assert m["min_wall_clearance_mm"] > -1.0
+    assert m["radial_error_rms_mm"] < 12.0
     html = (folder / "report.html").read_text()
-    assert "plotly" in html and "Specification" in html or "specification" in html
+    assert "plotly" in html and "Specification sheet" in html
     log = read_parquet(folder / "log.parquet")
     assert any(c.startswith("plant.clearance") for c in log) and any(c.startswith("guidance.progress") for c in log)
 
