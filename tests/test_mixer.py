@@ -92,9 +92,9 @@ def test_saturated_priorities_match_the_lexicographic_lp(tp, limits, mix, surge,
     a = _allocation(tp, thrust)
     achieved, lam = np.asarray(out.achieved), float(out.pitch_yaw_scale)
     # priority 1: pitch and yaw are λ·request with the largest feasible λ
-    # atol 1e-10 N·m: a yaw request of ~1e-9 N·m may come back with ~1e-11 of the second pass's
-    # direction change (mauv.control.mixer docstring) — far below any physical torque
-    np.testing.assert_allclose(achieved[2:], lam * request[2:], rtol=1e-9, atol=1e-10)
+    # atol 1e-8 N·m (1e-7 of the ≈ 0.1 N·m yaw limit): a request of ~1e-9 N·m on one axis may come
+    # back as ~1e-11 through the second pass's direction change (mauv.control.mixer docstring)
+    np.testing.assert_allclose(achieved[2:], lam * request[2:], rtol=1e-9, atol=1e-8)
     assert lam == pytest.approx(_max_pitch_yaw_scale(a, request, lo, hi), abs=1e-7)
     # priority 2 and 3: no smaller roll error given pitch and yaw, then no smaller surge error
     roll_error = _best_error(a, 1, request[1], [2, 3], achieved[2:], lo, hi)

@@ -48,13 +48,15 @@ def lab_truth_centerline(h=1e-4):
     bends (tan 45° = 1) and quarter circles of radius R — independent of mauv.world.network."""
     data, pos = raw_lab()
     R = 1.5 * 0.160
-    main = ["base", "elbow_n_e", "tee", "drop_top", "drop_bottom", "elbow_n_w", "target"]
+    main = ["base", "elbow_n_e", "tee", "drop_top", "drop_bottom", "elbow_n_w", "chamber_in"]
     bends = {"elbow_n_e", "drop_top", "drop_bottom", "elbow_n_w"}
+    # the main line stops before the 160 → 300 mm expander cone at chamber_in (length 2.5 × ΔD)
+    expander = 2.5 * (0.300 - 0.160)
     pts = []
     for a, b in zip(main[:-1], main[1:]):
         u = (pos[b] - pos[a]) / np.linalg.norm(pos[b] - pos[a])
         start = pos[a] + (R * u if a in bends else 0.0)
-        end = pos[b] - (R * u if b in bends else 0.0)
+        end = pos[b] - (R * u if b in bends else 0.5 * expander * u if b == "chamber_in" else 0.0)
         n = int(np.ceil(np.linalg.norm(end - start) / h)) + 1
         pts.append(start + np.linspace(0, 1, n)[:, None] * (end - start))
     for i, node in enumerate(main[1:-1], start=1):
@@ -190,8 +192,8 @@ def test_lab_matches_brute_force_swept_tube(lab):
     off = rng.normal(size=(3000, 3))
     off *= (rng.uniform(0.002, 0.13, 3000) / np.linalg.norm(off, axis=1))[:, None]
     p = base + off
-    # stay away from the reducer's cone (its 4 in side is not part of the truth tube)
-    keep = np.linalg.norm(p - pos["reducer"], axis=1) > 0.35
+    # stay away from the reducer's and the expander's cones (their far sides are not part of the truth tube)
+    keep = (np.linalg.norm(p - pos["reducer"], axis=1) > 0.35) & (np.linalg.norm(p - pos["chamber_in"], axis=1) > 0.35)
     p = p[keep]
     d_true = tree.query(p)[0]
     q = query(lab.geometry, p)
@@ -299,7 +301,8 @@ def test_float32_geometry_runs(lab):
     from mauv.core.pytree import astype
 
     g32 = astype(lab.geometry, jnp.float32)
-    p = jnp.asarray(lab.primitives[8].point_at(0.1), dtype=jnp.float32) + jnp.array([0.0, 0.0, 0.03], jnp.float32)
+    main_4 = next(i for i, prim in enumerate(lab.primitives) if prim.pipe == "main_4" and prim.kind == "straight")
+    p = jnp.asarray(lab.primitives[main_4].point_at(0.1), dtype=jnp.float32) + jnp.array([0.0, 0.0, 0.03], jnp.float32)
     q = jax.jit(query)(g32, p)
     assert q.clearance.dtype == jnp.float32
     assert float(q.clearance) == pytest.approx(0.05, abs=1e-5)
