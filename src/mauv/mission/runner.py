@@ -49,7 +49,8 @@ LOG_RATE_HZ = 50.0
 GUIDANCE_TUNING: dict = {"attitude_lead": 0.3}
 #: Reference options of a mission (keys of :func:`mauv.mission.reference.build_reference`): bends
 #: at a_lat = 0.01 m/s², i.e. 0.049 m/s (yaw rate 12 °/s) in the 240 mm bends, so the yaw lag of
-#: the attitude loop stays ≈ 2° and the rigid hull keeps off the walls.
+#: the attitude loop stays ≈ 2° (0.11 m/s left 5–8°; the hull still grazes the outer wall of the
+#: bends at 0.049 m/s, docs/benchmarks.md "Pipe-network mission").
 REFERENCE_TUNING: dict = {"lateral_accel": 0.01}
 GUIDANCE_RATE_HZ = 50.0
 #: Travel-time allowances of the duration estimate (module docstring).
