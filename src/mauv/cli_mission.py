@@ -89,10 +89,10 @@ def mission(
             task = bar.add_task("simulating", total=m.duration_s)
             run = run_mission(m, seed=seed, progress=lambda t_s: bar.update(task, completed=t_s))
     except SimulationDiverged as exc:
-        from mauv.mission.runner import evaluate_partial
+        from mauv.mission.runner import evaluate_run
 
         diverged = str(exc)
-        run = evaluate_partial(m, exc.result, time.perf_counter() - start_wall)
+        run = evaluate_run(m, exc.result, time.perf_counter() - start_wall)
     folder = write_mission_run(m, run, out, seed=seed, diverged=diverged)
     if diverged:
         err.print(f"[bold red]diverged[/]: {diverged}\nlog so far written to {folder}", highlight=False)

@@ -31,8 +31,7 @@ SITL_SCENARIOS = {
     "joystick-mixed": "joystick_mixed",
 }
 #: Controllers of the attitude scenarios (the joystick scenarios fly the manual mode).
-ATTITUDE_CONTROLLERS = ("segmented", "full", "model_based", "px4")
-LOG_EVERY = 4
+ATTITUDE_CONTROLLERS = sitl.ATTITUDE_CONTROLLERS
 
 
 def _deg(x) -> np.ndarray:
@@ -89,7 +88,7 @@ def run_sitl_scenario(scenario: str, *, design: str = "r1", suite: str = "consum
     """
     import jax
 
-    from mauv.bench.control import attitude_metrics, rate_metrics
+    from mauv.bench.control import LOG_EVERY, attitude_metrics, rate_metrics
     from mauv.bench.estimation import calibrated_suite
     from mauv.control.config import load_controller
     from mauv.sensors.suite import load_suite

@@ -165,8 +165,8 @@ def prepare_mission(
 
     if localisation not in LOCALISATION:
         raise ValueError(f"localisation {localisation!r}: allowed {', '.join(LOCALISATION)}")
-    if controller not in ("segmented", "full", "model_based", "px4"):
-        raise ValueError(f"controller {controller!r}: allowed segmented, full, model_based, px4")
+    if controller not in sitl.ATTITUDE_CONTROLLERS:
+        raise ValueError(f"controller {controller!r}: allowed {', '.join(sitl.ATTITUDE_CONTROLLERS)}")
     network = load_world(world)
     start = start or network.start
     target = target or network.target
@@ -223,7 +223,8 @@ class MissionRun:
     wall_s: float
 
 
-def _evaluate(mission: Mission, result, wall_s: float) -> MissionRun:
+def evaluate_run(mission: Mission, result, wall_s: float) -> MissionRun:
+    """The :class:`MissionRun` of a run's log (a whole run, or a diverged run up to its failure)."""
     from mauv.mission.metrics import mission_metrics
     from mauv.world.contact import contact_events
 
@@ -245,11 +246,6 @@ def _evaluate(mission: Mission, result, wall_s: float) -> MissionRun:
     return MissionRun(result=result, time=t, signals=signals, events=list(events), metrics=metrics, wall_s=wall_s)
 
 
-def evaluate_partial(mission: Mission, result, wall_s: float) -> MissionRun:
-    """The :class:`MissionRun` of a diverged run's log (up to the failure)."""
-    return _evaluate(mission, result, wall_s)
-
-
 def run_mission(mission: Mission, seed: int = 0, progress: Callable[[float], None] | None = None) -> MissionRun:
     """Fly ``mission`` once; raises :class:`~mauv.sim.runner.SimulationDiverged` (with the log so far).
 
@@ -260,7 +256,7 @@ def run_mission(mission: Mission, seed: int = 0, progress: Callable[[float], Non
     start = _time.perf_counter()
     result = simulate(mission.system, mission.params, mission.duration_s, jax.random.PRNGKey(seed),
                       log_every=_log_every(mission), progress=progress)
-    return _evaluate(mission, result, _time.perf_counter() - start)
+    return evaluate_run(mission, result, _time.perf_counter() - start)
 
 
 def perturbed_plant_params(mission: Mission, n: int, spread: float, seed: int):
@@ -300,7 +296,7 @@ def run_mission_batch(mission: Mission, n: int, *, seed: int = 0, spread: float 
             runs.append({"diverged": True, "failure": member.failure_message(), "success": False,
                          "factors": factors[i].tolist()})
         else:
-            run = _evaluate(mission, member, wall / n)
+            run = evaluate_run(mission, member, wall / n)
             runs.append({**run.metrics, "diverged": False, "factors": factors[i].tolist()})
     return {"runs": runs, "summary": batch_summary(runs), "wall_s": wall, "n": n, "spread": spread, "seed": seed,
             "simulated_s_per_run": mission.duration_s}

@@ -70,6 +70,8 @@ CONTROLLERS = {
     "px4": ("px4", None),
     "manual": ("manual", None),
 }
+#: The controllers that fly attitude set-points (all but the manual mode).
+ATTITUDE_CONTROLLERS = tuple(name for name in CONTROLLERS if name != "manual")
 
 
 @pytree_dataclass
