@@ -247,12 +247,9 @@ def roll_axes(headings, leg) -> np.ndarray:
                 nxt = i
             elif nxt is not None:
                 out[i] = y[nxt]
-        prev = None
-        for i in idx:  # at the leg's end: the previous level sample
-            if level[i]:
-                prev = i
-            elif prev is not None and not any(level[j] for j in idx[idx > i]):
-                out[i] = y[prev]
+        levels = idx[level[idx]]
+        if levels.size:  # past the leg's last level sample: hold its axis
+            out[idx[idx > levels[-1]]] = y[levels[-1]]
     return out
 
 
