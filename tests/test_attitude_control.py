@@ -171,7 +171,8 @@ class Hold(Block):
         return jnp.zeros(())
 
     def step(self, params, state, inputs, t):
-        return state, {"attitude_setpoint": params["attitude"], "surge_setpoint": params["surge"]}
+        return state, {"attitude_setpoint": params["attitude"], "surge_setpoint": params["surge"],
+                       "rate_feedforward": jnp.zeros(3)}
 
 
 def test_wired_cascade_turns_the_plant_to_the_setpoint(ctrl):
@@ -246,3 +247,20 @@ def test_every_mode_wires_into_a_system(ctrl, mode):
     assert conn["plant.throttle"].endswith(".throttle")
     assert set(params) == {b.name for b in blocks}
     assert system.divisors[-1] == 4  # the last block (rate/model-based/PX4) runs at 250 Hz
+
+
+def test_attitude_block_adds_the_rate_feedforward(ctrl):
+    """With the attitude on its set-point the rate set-point is the feed-forward itself (then limited)."""
+    from mauv.control.modes import AttitudeController
+
+    block = AttitudeController("attitude", rate_hz=100.0, law="segmented")
+    q = quat.from_euler(0.1, -0.2, 0.7)
+    ff = jnp.asarray([0.0, 0.05, -0.2])
+    state = block.init(ctrl.attitude, None)
+    _, out = block.step(ctrl.attitude, state, {"attitude": q, "rates": jnp.zeros(3), "attitude_setpoint": q,
+                                               "rate_feedforward": ff}, 0.0)
+    np.testing.assert_allclose(np.asarray(out["rate_setpoint"]), np.asarray(ff), atol=1e-12)
+    big = 100.0 * jnp.asarray(ctrl.attitude.max_rate)
+    _, out = block.step(ctrl.attitude, state, {"attitude": q, "rates": jnp.zeros(3), "attitude_setpoint": q,
+                                               "rate_feedforward": big}, 0.0)
+    assert np.all(np.abs(np.asarray(out["rate_setpoint"])) <= np.asarray(ctrl.attitude.max_rate) + 1e-12)

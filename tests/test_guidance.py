@@ -21,7 +21,7 @@ import mauv  # noqa: F401  (float64)
 from mauv.control.guidance import GuidanceBlock, guidance_params, level_attitude, quaternion_from_axes
 from mauv.core import quaternion as quat
 from mauv.core.block import Block
-from mauv.core.pytree import pytree_dataclass
+from mauv.core.pytree import pytree_dataclass, replace
 from mauv.mission import planner as pl
 from mauv.mission.reference import Reference, start_pose
 from mauv.sim.runner import simulate_batch
@@ -109,6 +109,32 @@ def test_los_direction_equals_analytic_angle(step_fn, offset):
     assert np.allclose(out["cross_track"], [0.0, e[1], e[2]], atol=1e-12)
     assert float(out["progress"]) == pytest.approx(0.5, abs=1e-12)
     assert float(out["surge_setpoint"]) > 0
+
+
+@pytest.mark.parametrize("heading", [1.0, -1.0])
+def test_rate_feedforward_is_speed_over_bend_radius(step_fn, heading):
+    """On a horizontal arc of radius R travelled at v, the set-point turns at v/R about the bend's
+    normal (NED down for a right turn seen from above), for forward and reverse travel alike."""
+    R, v = 0.24, 0.05
+    phi = np.linspace(0.0, np.pi / 2, 400)
+    pts = np.stack([R * np.sin(phi), R * (1 - np.cos(phi)), np.zeros_like(phi)], 1)  # north then east
+    tans = np.stack([np.cos(phi), np.sin(phi), np.zeros_like(phi)], 1)
+    stop = np.zeros(len(phi))
+    stop[-1] = 1
+    ref = _reference(pts, tans, np.full(len(phi), heading), np.full(len(phi), v), stop, np.zeros(len(phi)))
+    params = _params(ref, rate_feedforward=1.0, min_speed_factor=1.0)
+    i = 150
+    state = replace(BLOCK.init(params, None), k=jnp.asarray(i - 5, jnp.int32))  # progress already there
+    x_body = heading * tans[i]
+    q = _heading_q(x_body)
+    _, out = step_fn(params, state, pts[i], q, jnp.array([heading * v, 0.0, 0.0]))
+    omega_ned = np.asarray(quat.rotate(q, out["rate_feedforward"]))
+    speed = abs(float(out["surge_setpoint"]))
+    np.testing.assert_allclose(omega_ned, [0.0, 0.0, speed / R], rtol=2e-3, atol=1e-9)
+    assert speed == pytest.approx(v, rel=1e-6)
+    # off by default
+    _, out0 = step_fn(_params(ref, min_speed_factor=1.0), state, pts[i], q, jnp.array([heading * v, 0.0, 0.0]))
+    assert np.all(np.asarray(out0["rate_feedforward"]) == 0.0)
 
 
 def test_cross_track_clamped_to_the_clearance_and_wild_estimates_ignored(step_fn):

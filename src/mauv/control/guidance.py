@@ -46,6 +46,13 @@ Law, per update (period h = 1/rate_hz):
    surge speed below ``stop_speed``, the block turns in place: surge 0, attitude set-point the
    heading after the stop, until the attitude error is below ``stop_attitude_tol``; then the stop
    is released. The last sample's stop ends the mission (``done`` = 1, ``phase`` = 2).
+5. **Rate feed-forward** (``rate_feedforward`` gain, 0 = off): the set-point's x axis follows the
+   lead tangent t(s) while the reference point moves along +s at the commanded speed v, so it
+   turns at ω = v · t × dt/ds (NED; the same for both heading signs, since x = ±t), output in the
+   body frame (``rate_feedforward``, rad/s) and added to the attitude loop's rate set-point
+   (:class:`mauv.control.modes.AttitudeController`). Without it a proportional attitude loop of
+   gain K lags a bend of radius R by ≈ v/(R K) (a few degrees at R1's bend speeds), and the hull
+   drifts outward in every bend. dt/ds is a forward difference over 2 cm of the reference.
 
 All in ``jax.numpy``, no Python control flow on traced values (jit/vmap safe).
 """
@@ -109,6 +116,7 @@ class GuidanceParams:
     los_filter: Array
     slowdown_filter: Array
     cross_track_damping: Array
+    rate_feedforward: Array
     dt: Array
 
 
@@ -119,7 +127,8 @@ def guidance_params(reference, *, hull_radius: float, rate_hz: float = 50.0, loo
                     stop_tolerance: float = 0.01, stop_speed: float = 0.01,
                     stop_attitude_tol_deg: float = 2.0, attitude_lead: float = 0.18,
                     speed_lead: float = 0.5, reject_distance: float = 0.15, los_filter: float = 0.0,
-                    slowdown_filter: float = 1.0, cross_track_damping: float = 0.0) -> GuidanceParams:
+                    slowdown_filter: float = 1.0, cross_track_damping: float = 0.0,
+                    rate_feedforward: float = 0.0) -> GuidanceParams:
     """:class:`GuidanceParams` with the documented defaults; every value checked (ValueError names it)."""
     reverse_lookahead = lookahead if reverse_lookahead is None else reverse_lookahead
     values = dict(hull_radius=hull_radius, rate_hz=rate_hz, lookahead=lookahead, reverse_lookahead=reverse_lookahead,
@@ -132,7 +141,7 @@ def guidance_params(reference, *, hull_radius: float, rate_hz: float = 50.0, loo
             raise ValueError(f"guidance: {key} = {value}: must be a finite number > 0")
     for key, value in (("integral_gain", integral_gain), ("attitude_lead", attitude_lead), ("speed_lead", speed_lead),
                        ("los_filter", los_filter), ("slowdown_filter", slowdown_filter),
-                       ("cross_track_damping", cross_track_damping)):
+                       ("cross_track_damping", cross_track_damping), ("rate_feedforward", rate_feedforward)):
         if not (np.isfinite(value) and value >= 0):
             raise ValueError(f"guidance: {key} = {value}: must be a finite number ≥ 0")
     if not 0.0 <= min_speed_factor <= 1.0:
@@ -147,7 +156,7 @@ def guidance_params(reference, *, hull_radius: float, rate_hz: float = 50.0, loo
                           attitude_lead=f(attitude_lead), speed_lead=f(speed_lead),
                           reject_distance=f(reject_distance), los_filter=f(los_filter),
                           slowdown_filter=f(slowdown_filter), cross_track_damping=f(cross_track_damping),
-                          dt=f(1.0 / rate_hz))
+                          rate_feedforward=f(rate_feedforward), dt=f(1.0 / rate_hz))
 
 
 @pytree_dataclass
@@ -318,6 +327,15 @@ def guidance_step(params: GuidanceParams, state: GuidanceState, position, attitu
     v = jnp.where(turning | done | ~valid, 0.0, v)
     surge = sign * v
 
+    # 5. rate feed-forward: the set-point's x axis turns with the (lead) tangent, ω = v t × dt/ds
+    # (the direction of travel along +s is the same for both heading signs), in the body frame
+    # (a forward difference: the window starts at the current sample, it cannot look back)
+    ds = _FF_STEP
+    t_plus = jnp.stack([jnp.interp(s_att + ds, s_win, ref.tangent[j, i]) for i in range(3)])
+    omega_ned = v * jnp.cross(t_ff, (t_plus - t_ff) / ds)
+    omega_ff = params.rate_feedforward * quat.rotate_inverse(q, omega_ned)
+    omega_ff = jnp.where(turning | done | ~valid, 0.0, omega_ff)
+
     # near the vertical the roll follows the reference's roll axis (the exit pipe's level axis)
     hint = ref.roll_axis[jb] if ref.roll_axis is not None else state.y_prev
     q_sp, y_new = level_attitude(x_d, hint)
@@ -355,11 +373,13 @@ def guidance_step(params: GuidanceParams, state: GuidanceState, position, attitu
         "done": jnp.where(done, 1.0, 0.0),
         "turning": jnp.where(turning & ~release, 1.0, 0.0),
         "heading_error": alpha,
+        "rate_feedforward": omega_ff,
     }
     return new_state, outputs
 
 
 _XYZ = ("n", "e", "d")
+_FF_STEP = 0.02  # m, forward difference of the reference tangent for the rate feed-forward
 OUTPUT_LABELS = {
     "attitude_setpoint": ("w", "x", "y", "z"),
     "stick": ("surge", "roll", "pitch", "yaw"),
@@ -367,6 +387,7 @@ OUTPUT_LABELS = {
     "reference_position": _XYZ,
     "reference_tangent": _XYZ,
     "cross_track": _XYZ,
+    "rate_feedforward": ("p", "q", "r"),
 }
 
 

@@ -44,7 +44,8 @@ Array = Any
 #: Shapes of the signals the controller blocks read. Inputs are broadcast to them, so a block
 #: traces with the scalar placeholders the runner uses while it resolves a feedback loop's shapes.
 SHAPES = {"rate_setpoint": (3,), "thrust_setpoint": (), "rates": (3,), "velocity": (3,), "attitude": (4,),
-          "battery_voltage": (), "attitude_setpoint": (4,), "surge_setpoint": (), "stick": (4,)}
+          "battery_voltage": (), "attitude_setpoint": (4,), "surge_setpoint": (), "stick": (4,),
+          "rate_feedforward": (3,)}
 
 
 def _shaped(inputs):
@@ -81,7 +82,7 @@ class AttitudeController(Block):
 
     rate_hz: float | None = 100.0
     law: str = "segmented"
-    inputs: ClassVar[tuple[str, ...]] = ("attitude", "rates", "attitude_setpoint")
+    inputs: ClassVar[tuple[str, ...]] = ("attitude", "rates", "attitude_setpoint", "rate_feedforward")
 
     def __post_init__(self):
         if self.law not in ("segmented", "full"):
@@ -97,6 +98,11 @@ class AttitudeController(Block):
         rates = jnp.where(jnp.isfinite(inputs["rates"]), inputs["rates"], 0.0)
         fn = att.segmented_step if self.law == "segmented" else att.full_step
         state, omega_sp, info = fn(params, state, q, q_d, rates)
+        # feed-forward of the set-point's own rotation (body rad/s, e.g. a reference turning through
+        # a bend): the feedback term then only corrects the error instead of lagging behind the
+        # turn by ω_ff/K (docs/control.md)
+        ff = jnp.where(jnp.isfinite(inputs["rate_feedforward"]), inputs["rate_feedforward"], 0.0)
+        omega_sp = att.limit_rates(omega_sp + ff, params.max_rate)
         return state, {"rate_setpoint": omega_sp, "error_angle": info["error_angle"], "latched": info["latched"]}
 
 
@@ -230,14 +236,14 @@ class Stabilised(Block):
         heading = jnp.mod(heading + s[3] * params.max_rate[2] * params.dt + jnp.pi, 2 * jnp.pi) - jnp.pi
         q_d = quat.from_euler(s[1] * params.max_angle[0], s[2] * params.max_angle[1], heading)
         return (heading, jnp.ones(())), {"attitude_setpoint": q_d, "thrust_setpoint": s[0] * params.max_thrust,
-                                          "surge_setpoint": s[0] * params.max_speed}
+                                          "surge_setpoint": s[0] * params.max_speed, "rate_feedforward": jnp.zeros(3)}
 
 
 @dataclass(frozen=True)
 class ExternalSetpoint(Block):
     """External set-points (guidance): attitude (4) and surge speed (m/s), sanitised; state: last good sample."""
 
-    inputs: ClassVar[tuple[str, ...]] = ("attitude_setpoint", "surge_setpoint")
+    inputs: ClassVar[tuple[str, ...]] = ("attitude_setpoint", "surge_setpoint", "rate_feedforward")
 
     def init(self, params, key):
         return (jnp.asarray([1.0, 0.0, 0.0, 0.0]), jnp.zeros(()))
@@ -247,7 +253,8 @@ class ExternalSetpoint(Block):
         last_q, last_u = state
         q = _unit_quaternion(inputs["attitude_setpoint"], last_q)
         u = jnp.where(jnp.isfinite(inputs["surge_setpoint"]), inputs["surge_setpoint"], last_u)
-        return (q, u), {"attitude_setpoint": q, "surge_setpoint": u}
+        ff = jnp.where(jnp.isfinite(inputs["rate_feedforward"]), inputs["rate_feedforward"], 0.0)
+        return (q, u), {"attitude_setpoint": q, "surge_setpoint": u, "rate_feedforward": ff}
 
 
 def manual_params(ctrl: ControllerSet, dt: float) -> ManualParams:
@@ -271,6 +278,7 @@ DEFAULT_SOURCES = {
     "stick": "joystick.stick",
     "guidance_attitude": "guidance.attitude_setpoint",
     "guidance_surge": "guidance.surge_setpoint",
+    "guidance_rate_feedforward": "guidance.rate_feedforward",
 }
 
 
@@ -311,6 +319,7 @@ def controller_system(ctrl: ControllerSet, mode: str, law: str | None = None, so
             params["attitude"] = ctrl.attitude
             wire("attitude", ("attitude", "rates"))
             conn["attitude.attitude_setpoint"] = "manual.attitude_setpoint"
+            conn["attitude.rate_feedforward"] = "manual.rate_feedforward"
             conn["rate.rate_setpoint"] = "attitude.rate_setpoint"
         conn["rate.thrust_setpoint"] = "manual.thrust_setpoint"
     elif mode in ("external", "model_based", "px4"):
@@ -318,6 +327,7 @@ def controller_system(ctrl: ControllerSet, mode: str, law: str | None = None, so
         params["setpoint"] = None
         conn["setpoint.attitude_setpoint"] = src["guidance_attitude"]
         conn["setpoint.surge_setpoint"] = src["guidance_surge"]
+        conn["setpoint.rate_feedforward"] = src["guidance_rate_feedforward"]
         if mode == "model_based":
             blocks.append(ModelBasedController("model_based", rate_hz=rate_hz))
             mb = ctrl.model_based
@@ -343,6 +353,7 @@ def controller_system(ctrl: ControllerSet, mode: str, law: str | None = None, so
         params["attitude"] = ctrl.attitude
         wire("attitude", ("attitude", "rates"))
         conn["attitude.attitude_setpoint"] = "setpoint.attitude_setpoint"
+        conn["attitude.rate_feedforward"] = "setpoint.rate_feedforward"
         conn["rate.rate_setpoint"] = "attitude.rate_setpoint"
         conn["rate.thrust_setpoint"] = "surge.thrust_setpoint"
     else:

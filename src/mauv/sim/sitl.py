@@ -88,8 +88,8 @@ class SetpointSchedule:
 class SetpointSource(Block):
     """Guidance / joystick source: linearly interpolated set-points of a :class:`SetpointSchedule`.
 
-    Outputs ``attitude_setpoint`` (4, body→NED), ``surge_setpoint`` (m/s), ``stick`` (4) and the
-    plant's external ``wrench`` (6, zero: open water).
+    Outputs ``attitude_setpoint`` (4, body→NED), ``surge_setpoint`` (m/s), ``stick`` (4), the
+    plant's external ``wrench`` (6, zero: open water) and ``rate_feedforward`` (3, zero).
     """
 
     inputs: ClassVar[tuple[str, ...]] = ()
@@ -104,7 +104,8 @@ class SetpointSource(Block):
         euler = jnp.stack([interp(params.euler[:, i]) for i in range(3)])
         stick = jnp.stack([interp(params.stick[:, i]) for i in range(4)])
         return state, {"attitude_setpoint": quat.from_euler(euler[0], euler[1], euler[2]),
-                       "surge_setpoint": interp(params.surge), "stick": stick, "wrench": jnp.zeros(6)}
+                       "surge_setpoint": interp(params.surge), "stick": stick, "wrench": jnp.zeros(6),
+                       "rate_feedforward": jnp.zeros(3)}
 
 
 def schedule(name: str) -> tuple[SetpointSchedule, np.ndarray]:
@@ -147,6 +148,7 @@ SITL_SOURCES = {
     "stick": "guidance.stick",
     "guidance_attitude": "guidance.attitude_setpoint",
     "guidance_surge": "guidance.surge_setpoint",
+    "guidance_rate_feedforward": "guidance.rate_feedforward",
 }
 
 
