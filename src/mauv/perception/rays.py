@@ -31,7 +31,8 @@ INF = float("inf")
 
 
 def _dot(xp, a, b):
-    return xp.sum(a * b, axis=-1)
+    # written out: XLA on CPU runs this several times faster than a reduction over the last axis
+    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
 
 
 def solve_quadratic(A: Any, B: Any, C: Any):
@@ -41,7 +42,9 @@ def solve_quadratic(A: Any, B: Any, C: Any):
     zero ``A`` degrades to the linear root ``−C/B`` in both slots.
     """
     xp = namespace(A, B, C)
-    A, B, C = xp.asarray(A, dtype=float), xp.asarray(B, dtype=float), xp.asarray(C, dtype=float)
+    A, B, C = xp.asarray(A), xp.asarray(B), xp.asarray(C)
+    if not xp.issubdtype(xp.result_type(A, B, C), xp.floating):  # keep float32 as float32
+        A, B, C = A.astype(float), B.astype(float), C.astype(float)
     disc = B * B - 4.0 * A * C
     real = disc >= 0.0
     sq = xp.sqrt(xp.where(real, disc, 0.0))
