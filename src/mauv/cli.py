@@ -16,6 +16,7 @@ from rich.table import Table
 from mauv.cli_common import console, err, fail
 from mauv.cli_identify import identify_app
 from mauv.cli_mission import mission
+from mauv.cli_perception import perceive_app
 from mauv.core.config import enable_compilation_cache
 from mauv.io.config import ConfigError
 
@@ -30,6 +31,7 @@ bench_app = typer.Typer(help="Benchmarks; figures for docs/benchmarks.md.", no_a
 app.add_typer(design_app, name="design")
 app.add_typer(bench_app, name="bench")
 app.add_typer(identify_app, name="identify")
+app.add_typer(perceive_app, name="perceive")
 app.command("mission")(mission)
 
 
@@ -323,6 +325,45 @@ def bench_mission(
         b = result["batch"]
         console.print(f"batch of {b['n']}: success {b['success_rate']:.0%}, no contact {b['no_contact_rate']:.0%}, "
                       f"wall {b['wall_s']:.0f} s ({b['real_time_factor_batch']:.1f}× real time)")
+
+
+@bench_app.command("perception")
+def bench_perception(
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON line.")] = False,
+    pipe_poses: Annotated[int, typer.Option(min=10, help="Random poses of the feature-noise pipe study.")] = 500,
+    channel_poses: Annotated[int, typer.Option(min=10, help="Random poses of the feature-noise channel study (issue 6: 1000).")] = 1000,
+    rendered: Annotated[int, typer.Option(min=2, help="Rendered frames per world of the end-to-end check.")] = 40,
+    seed: Annotated[int, typer.Option(help="PRNG seed.")] = 0,
+) -> None:
+    """Structured-light pose (issue 6 acceptance): accuracy at σ = 0.5 px feature noise in a 160 mm
+    pipe and on channel walls, the IMU-aided plane choice, partial-arc flags, the same errors end
+    to end from rendered images, and the time per frame of features + pose and of the renderer."""
+    from mauv.bench.perception import perception_benchmark
+
+    enable_compilation_cache()
+    r = perception_benchmark(pipe_poses, channel_poses, rendered, seed)
+    if as_json:
+        sys.stdout.write(json.dumps(r, default=float) + "\n")
+        return
+    fp, fc, pa, rp, rc = (r[k] for k in ("feature_noise_pipe", "feature_noise_channel", "partial_arcs", "rendered_pipe", "rendered_channel"))
+    table = Table(title="structured-light pose (r1_pipe, r1_channel; fisheye 640×480)")
+    for col in ("check", "value", "bound"):
+        table.add_column(col)
+    rows = [
+        ("pipe, σ 0.5 px: radial offset RMS", f"{fp['radial_offset_rms_mm']:.3f} mm", "≤ 0.3 mm"),
+        ("pipe, σ 0.5 px: pitch / yaw RMS", f"{fp['pitch_rms_deg']:.3f}° / {fp['yaw_rms_deg']:.3f}°", "≤ 0.3°"),
+        ("channel, σ 0.5 px: normal / distance RMS", f"{fc['normal_rms_deg']:.3f}° / {fc['distance_rms_mm']:.3f} mm", "≤ 0.3° / ≤ 0.2 mm"),
+        ("channel: IMU picks the right plane", f"{100 * fc['imu_choice_right_all']:.1f} %", "≥ 99 %"),
+        ("arcs < 180° flagged", f"{100 * pa['short_arcs_flagged_fraction']:.0f} %", "100 %"),
+        ("rendered pipe: radial offset RMS", f"{rp['radial_offset_rms_mm']:.3f} mm", "≤ 0.3 mm"),
+        ("rendered pipe: pitch / yaw RMS", f"{rp['pitch_rms_deg']:.3f}° / {rp['yaw_rms_deg']:.3f}°", "≤ 0.3°"),
+        ("rendered channel: normal / distance RMS", f"{rc['normal_rms_deg']:.3f}° / {rc['distance_rms_mm']:.3f} mm", "≤ 0.3° / ≤ 0.2 mm"),
+        ("features + pose per frame (pipe)", f"{rp['features_pose_ms_median']:.1f} ms", "≤ 5 ms (one core)"),
+        ("render per frame", f"{rp['render_ms_median']:.1f} ms", "≤ 20 ms (one core)"),
+    ]
+    for row in rows:
+        table.add_row(*row)
+    console.print(table)
 
 
 @app.command()
