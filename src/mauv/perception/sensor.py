@@ -1,0 +1,475 @@
+"""Structured-light localisation block for the SITL loop (thesis §8.1.2 cone–cylinder, §8.1.4).
+
+:class:`StructuredLightFix` replaces the generic :class:`~mauv.sensors.position.PositionSensor`
+("position" in the SITL) with an in-pipe fix made by the perception chain: it synthesises what the
+camera sees of the projector rings on the pipe wall, solves the cone–cylinder pose
+(:func:`mauv.perception.pose_pipe.pipe_pose`) and turns the measured radial offset into a NED
+position fix. Same outputs as the position sensor (``position`` (3, NED, m), ``attitude`` (4,
+zeros: no attitude fix), ``count``, ``stamp`` (s)), so the velocity estimator consumes it unchanged,
+plus ``reliable`` (0/1), ``reason`` (bit mask, :func:`describe_reason`), ``offset_measured``
+(3, NED, m), ``map_axis`` (3, NED) and ``points`` for the logs and for an estimator that wants to
+drop the uninformative along-axis component.
+
+Inputs: ``position`` (3) and ``attitude`` (4) — the TRUE plant pose (body origin in NED, body→NED
+quaternion), used ONLY to synthesise the image; ``estimate_position`` (3, nav.position) and
+``estimate_attitude`` (4, ekf.attitude) — the ESTIMATES, the only pose the NED conversion uses.
+
+One camera frame (every 1/rate_hz s)
+------------------------------------
+1. *Truth → wall.* The true camera pose (:func:`~mauv.perception.camera.camera_pose_world`:
+   ``R_wc = R(q) R_bc``, centre ``c = p + R(q) t_bc``). The local wall is the winning primitive of
+   :func:`mauv.world.geometry.query` at the true CAMERA CENTRE (the optical centre, not the body
+   origin: it is the point the light is seen from). Only a ``straight`` round pipe is a cylinder
+   (origin o, unit axis e₁, radius r₀, length L); an ``arc`` (bend), ``cone`` (reducer) or ``box``
+   (chamber/channel) primitive, or a camera centre out of the water (clearance ≤ 0), gives no
+   measurement (:data:`NOT_STRAIGHT`, :data:`OUT_OF_WATER`): the cone–cylinder solver assumes a
+   straight cylinder.
+2. *Rings.* Each projector (apex, axis, half-angle in the body frame, precomputed in the camera
+   frame ``apex_c = R_bcᵀ(apex_b − t_bc)``, ``axis_c = R_bcᵀ axis_b``) lights ``n_pts`` generators
+   at equal azimuths; :func:`~mauv.perception.synthetic.ring_on_cylinder` gives their exact first
+   crossings with the cylinder (in the camera frame). A point is kept when it is (a) within the
+   primitive's extent, 0 ≤ s ≤ L with ``s = (X − o)·e₁`` (light beyond the pipe end falls on the
+   bend/dome, not on this cylinder), (b) a wall point of the whole network — the union clearance
+   :func:`mauv.world.geometry.clearance` at it is ≤ :data:`WALL_TOL_M` (where another primitive's
+   water continues, e.g. a tee's branch opening, the light passes on into the water), (c) inside
+   the lens' field and on the image. These are the ridge centres a perfect detector would report;
+   then N(0, σ_px²) pixel noise on u and v (project → perturb → unproject,
+   :func:`mauv.perception.pose_study.pixel_noise`), so the angular noise has the fisheye's local,
+   anisotropic scale. Cropped rings give partial arcs that the solver flags (PARTIAL_ARC,
+   TOO_FEW_POINTS).
+3. *Pose.* :func:`~mauv.perception.pose_pipe.pipe_pose` (fixed iteration counts) with the map
+   radius r₀ and, as the initial axis, the previous frame's axis when that frame was reliable
+   (else the mean projector axis) → camera-frame pipe axis, radial offset, ``reliable``/``reason``.
+   :func:`~mauv.perception.pose_pipe.pipe_pose_body` gives the BODY ORIGIN's radial offset from the
+   measured axis in body axes, ``offset_b`` (its UNOBSERVABLE bit — roll in a vertical pipe — does
+   not concern the offset and is ignored). An unreliable frame is dropped: ``count`` is not
+   incremented and every fix output holds. A frame is also lost with probability
+   ``dropout_probability`` (:data:`DROPPED`; glare, bubbles).
+4. *Fix in NED (estimates only).* The map primitive is the winner of the geometry query at the
+   ESTIMATED camera centre ``p̂ + R(q̂) t_bc``; it must be a straight pipe too
+   (:data:`ESTIMATE_NOT_STRAIGHT`). With its origin o and axis e₁::
+
+       foot   = o + ((p̂ − o)·e₁) e₁                     (the estimate's foot point on the map axis)
+       δ_ned  = (I − e₁e₁ᵀ) R(q̂) offset_b               (measured radial offset, NED, ⟂ map axis)
+       fix    = foot + δ_ned
+
+   **The along-axis component of the fix carries no information**: ``(fix − o)·e₁ = (p̂ − o)·e₁``
+   exactly — the along-pipe position comes from odometry (thesis §8.1.4), the rings only fix the
+   two radial coordinates. An estimator that feeds this fix with an isotropic noise σ (as the
+   velocity estimator does with ``position_noise``) treats the along-axis component as a
+   measurement of its own (lag-compensated) prediction: the along-axis innovation is ≈ 0, yet the
+   update shrinks the along-axis variance as if information had arrived — the estimator becomes
+   over-confident along the pipe (its along-axis std settles near σ instead of growing with the
+   odometry drift). The honest model is H = (I − e₁e₁ᵀ) (a rank-2 measurement; e₁ is the
+   ``map_axis`` output) or a large along-axis noise; that choice belongs to the estimator, not to
+   this sensor. Before the first fix has been delivered the reference
+   position p̂ is ``start_position`` when ``use_start`` is 1 (the estimator has no position yet:
+   its state is zero until its first fix), so the first fix is anchored at the launch point.
+5. *Latency.* The fix of frame k (stamped with its frame time t_k) is delivered at frame
+   k + ``latency_steps`` (default one frame), exactly as the position sensor delivers (a queue in
+   the state); the estimator compensates the delay with its ``stamp``. ``reliable``, ``reason``
+   describe the frame that reached the output at this update; ``position``, ``stamp``,
+   ``offset_measured`` hold the last delivered reliable fix.
+
+Every step is NaN-free: invalid ring points are replaced by a dummy bearing before the solver,
+every solver output is selected with ``where`` before it enters the state, and non-finite inputs
+(truth or estimate) give a flagged frame (:data:`BAD_INPUT`). Rate: :data:`FRAME_RATE_HZ`, the
+camera frame rate nearest to 30 Hz that divides the SITL's 1 kHz base tick (1000/33 Hz; 30 Hz
+itself is not a whole number of 1 ms ticks).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mauv.core import quaternion as quat
+from mauv.core.pytree import pytree_dataclass, static_field
+from mauv.perception import camera as cam_mod
+from mauv.perception import pose_common as pc
+from mauv.perception import pose_pipe, pose_study, synthetic
+from mauv.sensors.base import SensorBlock, split
+from mauv.world import geometry as geo
+
+Array = Any
+
+FRAME_RATE_HZ = 1000.0 / 33.0
+"""Default camera frame rate (Hz): the rate nearest 30 fps that is the 1 kHz base rate / an integer."""
+DEFAULT_POINTS_PER_RING = 150
+DEFAULT_SIGMA_PX = 0.5
+WALL_TOL_M = 1e-6
+"""A ring point is on the network's wall when the union clearance there is ≤ this (m)."""
+
+R1_PIPE_RIG: pose_study.Rig = pose_study.r1_pipe_rig()
+"""The contract's "r1_pipe" rig (fisheye 640×480 at t_bc = (0.085, 0, 0) looking forward, rings
+"near" 50° from (0.030, 0, 0) and "far" 35° from (0.045, 0, 0)). Its numbers live in ONE place,
+:func:`mauv.perception.pose_study.r1_pipe_rig`; swap this constant (e.g. for a rig loaded from
+TOML) to change the rig everywhere the sensor is built."""
+
+# --- reason bits of the sensor (above the pose solver's bits, pose_common) -----------------------
+NOT_STRAIGHT = 1 << 12
+OUT_OF_WATER = 1 << 13
+ESTIMATE_NOT_STRAIGHT = 1 << 14
+DROPPED = 1 << 15
+BAD_INPUT = 1 << 16
+NO_FRAME = 1 << 17
+_SENSOR_REASONS = {
+    NOT_STRAIGHT: "the camera is not in a straight round pipe (bend, reducer, box): no cylinder to fit",
+    OUT_OF_WATER: "the camera centre is not in the water (clearance <= 0)",
+    ESTIMATE_NOT_STRAIGHT: "the estimated camera position is not in a straight round pipe of the map",
+    DROPPED: "frame lost (random dropout)",
+    BAD_INPUT: "non-finite true pose or estimate input",
+    NO_FRAME: "no frame has reached the output yet (latency)",
+}
+
+
+def describe_reason(code: int) -> str:
+    """Words for a :class:`StructuredLightFix` reason bit mask ('reliable' for 0): the sensor's own
+    bits (:data:`NOT_STRAIGHT` …) and the pose solver's (:func:`mauv.perception.pose_common.describe_reason`)."""
+    code = int(code)
+    if code == 0:
+        return "reliable"
+    parts = [text for bit, text in _SENSOR_REASONS.items() if code & bit]
+    rest = code & ~sum(_SENSOR_REASONS)
+    if rest:
+        parts.append(pc.describe_reason(rest))
+    return "; ".join(parts)
+
+
+@pytree_dataclass
+class StructuredLightParams:
+    """Parameters of :class:`StructuredLightFix` (build with :func:`structured_light_params`).
+
+    ``camera`` (:class:`~mauv.perception.camera.Camera`, with its mount R_bc, t_bc); projectors in
+    the BODY frame ``apex_b`` (K, 3) m, ``axis_b`` (K, 3) unit, ``half_angle`` (K,) rad, and the same
+    in the CAMERA frame ``apex_c``, ``axis_c`` (derived once); ``geometry`` the world's
+    :class:`~mauv.world.geometry.WorldGeometry`; ``sigma_px`` pixel noise (px, 1σ on u and v);
+    ``dropout_probability``; ``start_position`` (3, NED, m) and ``use_start`` (0/1): the along-axis
+    reference before the first delivered fix. Static: ``n_pts`` generators per ring and the
+    solver's :class:`~mauv.perception.pose_common.PoseLimits`.
+    """
+
+    camera: Any
+    apex_b: Any
+    axis_b: Any
+    half_angle: Any
+    apex_c: Any
+    axis_c: Any
+    geometry: Any
+    sigma_px: Any
+    dropout_probability: Any
+    start_position: Any
+    use_start: Any
+    n_pts: int = static_field(default=DEFAULT_POINTS_PER_RING)
+    limits: pc.PoseLimits = static_field(default=pc.DEFAULT_LIMITS)
+
+
+def _ring_visibility(cam, apex_c, axis_c, beta, radius, n=720):
+    """Fraction of each ring's generators visible (field and image) with the camera centred and
+    aligned in a straight pipe of ``radius`` (pipe axis = body x)."""
+    R_bc, t_bc = np.asarray(cam.R_bc), np.asarray(cam.t_bc)
+    pipe_axis_c = R_bc.T @ np.array([1.0, 0.0, 0.0])
+    centre_c = R_bc.T @ (-t_bc)
+    out = []
+    for k in range(len(beta)):
+        pts, ok = synthetic.ring_on_cylinder(apex_c[k], axis_c[k], beta[k], centre_c, pipe_axis_c, radius, n)
+        b = synthetic.bearings_from_points(np.where(ok[:, None], pts, 1.0))
+        vis, _ = pose_study.visible(b, cam)
+        out.append(float(np.mean(np.asarray(ok) & np.asarray(vis))))
+    return np.array(out)
+
+
+def structured_light_params(
+    rig: pose_study.Rig | None = None,
+    geometry: geo.WorldGeometry | None = None,
+    *,
+    n_pts: int = DEFAULT_POINTS_PER_RING,
+    sigma_px: float = DEFAULT_SIGMA_PX,
+    dropout_probability: float = 0.0,
+    start_position: Any = None,
+    nominal_radius_m: float | None = None,
+    limits: pc.PoseLimits = pc.DEFAULT_LIMITS,
+) -> StructuredLightParams:
+    """Validated :class:`StructuredLightParams` for ``rig`` (default :data:`R1_PIPE_RIG`) in the
+    world ``geometry`` (required: e.g. ``load_world("straight").geometry``).
+
+    ``start_position`` (3, NED, m; e.g. the mission's launch point): the along-axis reference
+    until the first fix is delivered (None: the estimate from the start). Load-time checks, each a
+    ``ValueError`` naming the key, the value and what is allowed: K ≥ limits.min_rings projectors
+    with unit axes and half-angles in (0°, 90°); ``n_pts`` ≥ limits.min_points; σ_px ≥ 0;
+    dropout in [0, 1); a world with at least one straight round pipe; and that the camera sees its
+    own light — every ring ≥ 99 % visible (field of view and image) with the vehicle centred in
+    the pipe of ``nominal_radius_m`` if given, and in at least one of the world's straight pipes.
+    """
+    rig = R1_PIPE_RIG if rig is None else rig
+    if geometry is None:
+        raise ValueError("geometry: required (the world's WorldGeometry, e.g. load_world('straight').geometry)")
+    cam = rig.camera
+    problems = []
+    apex_b = np.asarray(rig.apex_b, dtype=float)
+    axis_b = np.asarray(rig.axis_b, dtype=float)
+    beta = np.asarray(rig.half_angle, dtype=float).reshape(-1)
+    K = beta.shape[0]
+    if apex_b.shape != (K, 3) or axis_b.shape != (K, 3):
+        raise ValueError(f"projectors: apex_b {apex_b.shape}, axis_b {axis_b.shape}, half_angle {beta.shape}: "
+                         "must be (K, 3), (K, 3), (K,)")
+    if K < limits.min_rings:
+        problems.append(f"projectors: got {K}: the cone–cylinder pose needs at least {limits.min_rings} rings")
+    norms = np.linalg.norm(axis_b, axis=1)
+    for k in np.flatnonzero(~(np.abs(norms - 1.0) < 1e-6)):
+        problems.append(f"axis_b[{k}]: got {axis_b[k].tolist()} (norm {norms[k]:.6g}): must be a unit vector")
+    for k in np.flatnonzero(~((beta > 0.0) & (beta < 0.5 * math.pi))):
+        problems.append(f"half_angle[{k}]: got {beta[k]:.6g} rad: allowed (0, π/2)")
+    if not (isinstance(n_pts, int) and n_pts >= limits.min_points):
+        problems.append(f"n_pts: got {n_pts!r}: must be an integer >= {limits.min_points} (limits.min_points)")
+    if not (math.isfinite(sigma_px) and sigma_px >= 0.0):
+        problems.append(f"sigma_px: got {sigma_px!r}: must be a finite number >= 0 (px)")
+    if not (0.0 <= dropout_probability < 1.0):
+        problems.append(f"dropout_probability: got {dropout_probability!r}: allowed [0, 1)")
+    rows = geometry.rows
+    kinds = np.asarray(rows.kind).astype(int)
+    straight_radii = sorted({float(r) for r, k in zip(np.asarray(rows.r0), kinds) if k == geo.STRAIGHT})
+    if not straight_radii:
+        problems.append("geometry: has no straight round pipe: the structured-light fix can never measure")
+    if start_position is not None:
+        sp = np.asarray(start_position, dtype=float)
+        if sp.shape != (3,) or not np.all(np.isfinite(sp)):
+            problems.append(f"start_position: got {start_position!r}: must be 3 finite numbers (NED, m)")
+    if problems:
+        raise ValueError("invalid structured-light sensor: " + "; ".join(problems))
+
+    R_bc, t_bc = np.asarray(cam.R_bc), np.asarray(cam.t_bc)
+    apex_c = (apex_b - t_bc) @ R_bc  # R_bcᵀ (apex_b − t_bc)
+    axis_c = axis_b @ R_bc
+    names = tuple(rig.names) if rig.names else tuple(str(k) for k in range(K))
+    if nominal_radius_m is not None:
+        vis = _ring_visibility(cam, apex_c, axis_c, beta, nominal_radius_m)
+        bad = [f"{names[k]}: {100 * v:.0f} % visible" for k, v in enumerate(vis) if v < 0.99]
+        if bad:
+            raise ValueError(f"nominal_radius_m: got {nominal_radius_m:g} m: the camera cannot see its own light "
+                             f"there ({', '.join(bad)}; allowed: every ring >= 99 % in the field of view and image)")
+    seen = {r: _ring_visibility(cam, apex_c, axis_c, beta, r) for r in straight_radii}
+    if not any(np.all(v >= 0.99) for v in seen.values()):
+        detail = "; ".join(f"r = {1e3 * r:g} mm: " + ", ".join(f"{names[k]} {100 * v[k]:.0f} %" for k in range(K))
+                           for r, v in seen.items())
+        raise ValueError(f"rig: the camera cannot see its own light in any straight pipe of this world ({detail}); "
+                         "allowed: every ring >= 99 % in the field of view and image in at least one pipe")
+    f = np.float64
+    return StructuredLightParams(
+        camera=cam, apex_b=apex_b, axis_b=axis_b / norms[:, None], half_angle=beta, apex_c=apex_c,
+        axis_c=axis_c / np.linalg.norm(axis_c, axis=1, keepdims=True), geometry=geometry,
+        sigma_px=f(sigma_px), dropout_probability=f(dropout_probability),
+        start_position=np.zeros(3) if start_position is None else np.asarray(start_position, dtype=float),
+        use_start=f(0.0 if start_position is None else 1.0), n_pts=int(n_pts), limits=limits,
+    )
+
+
+# --- the measurement -------------------------------------------------------------------------------
+
+
+def _jax_geometry(geometry):
+    """The geometry with JAX leaves (a closure over NumPy params must index with traced points)."""
+    return jax.tree.map(jnp.asarray, geometry)
+
+
+def _straight(geometry, point):
+    """Winning primitive at ``point`` (NED): ``(is_straight, in_water, origin, e1, length, r0)``."""
+    geometry = _jax_geometry(geometry)
+    q = geo.query(geometry, point)
+    rows = geometry.rows
+    i = q.primitive
+    return (rows.kind[i] == geo.STRAIGHT, q.clearance > 0.0, rows.origin[i], rows.e1[i], rows.length[i],
+            rows.r0[i])
+
+
+def synthesise_rings(params: StructuredLightParams, p_true, q_true, key):
+    """The ridge points of one frame from the TRUE pose (steps 1–2 of the module docstring).
+
+    Returns ``(bearings (K·n, 3) noisy unit camera-frame bearings, ring (K·n,) int, mask (K·n,),
+    reason (int32: NOT_STRAIGHT | OUT_OF_WATER or 0), radius r₀)``. Masked-out entries carry a
+    finite dummy bearing (the optical axis).
+    """
+    cam = params.camera
+    R_wc, c = cam_mod.camera_pose_world(cam, p_true, q_true)
+    straight, wet, o, e1, length, r0 = _straight(params.geometry, c)
+    centre_c = R_wc.T @ (o - c)
+    pipe_c = R_wc.T @ e1
+    n = params.n_pts
+    K = params.half_angle.shape[0]
+
+    def ring(apex, axis, beta):
+        return synthetic.ring_on_cylinder(apex, axis, beta, centre_c, pipe_c, r0, n)
+
+    pts, ok = jax.vmap(ring)(jnp.asarray(params.apex_c), jnp.asarray(params.axis_c), jnp.asarray(params.half_angle))
+    pts, ok = pts.reshape(K * n, 3), ok.reshape(K * n)
+    pts = jnp.where(ok[:, None], pts, jnp.array([0.0, 0.0, 1.0]))
+    s = (pts - centre_c) @ pipe_c
+    world = c + pts @ R_wc.T
+    on_wall = geo.clearance(_jax_geometry(params.geometry), world) <= WALL_TOL_M
+    b = synthetic.bearings_from_points(pts)
+    vis, _ = pose_study.visible(b, cam)
+    mask = ok & (s >= 0.0) & (s <= length) & on_wall & vis & straight & wet
+    b = jnp.where(mask[:, None], b, jnp.array([0.0, 0.0, 1.0]))
+    bn = pose_study.pixel_noise(key, b, cam, params.sigma_px)
+    good = jnp.all(jnp.isfinite(bn), axis=-1)
+    mask = mask & good
+    bn = jnp.where(mask[:, None], bn, jnp.array([0.0, 0.0, 1.0]))
+    ring_id = jnp.repeat(jnp.arange(K, dtype=jnp.int32), n)
+    reason = jnp.where(straight, 0, NOT_STRAIGHT) | jnp.where(wet, 0, OUT_OF_WATER)
+    return bn, ring_id, mask, reason.astype(jnp.int32), r0
+
+
+def measure(params: StructuredLightParams, p_true, q_true, p_est, q_est, axis0, key, started):
+    """One frame: synthesise, solve and convert (module docstring, steps 1–4). Pure JAX.
+
+    ``axis0`` (3,) camera-frame initial pipe axis; ``started``: a fix has been delivered already.
+    Returns a dict: ``fix`` (3, NED), ``map_axis`` (3, NED e₁ of the map pipe), ``offset`` (3, NED
+    radial offset of the body origin),
+    ``axis`` (3, camera frame), ``reliable`` (bool: pose reliable, both primitives straight),
+    ``reason`` (int32), ``points`` (ridge points used). Non-reliable values are finite (zeros).
+    """
+    finite_in = (jnp.all(jnp.isfinite(p_true)) & jnp.all(jnp.isfinite(q_true)) & jnp.all(jnp.isfinite(p_est))
+                 & jnp.all(jnp.isfinite(q_est)) & (jnp.linalg.norm(q_est) > 0.5) & (jnp.linalg.norm(q_true) > 0.5))
+    unit_q = jnp.array([1.0, 0.0, 0.0, 0.0])
+    p_true = jnp.where(finite_in, p_true, 0.0)
+    q_true = quat.normalize(jnp.where(finite_in, q_true, unit_q))
+    q_est = quat.normalize(jnp.where(finite_in, q_est, unit_q))
+    p_ref = jnp.where((params.use_start > 0.5) & ~started, params.start_position, p_est)
+    p_ref = jnp.where(finite_in, p_ref, 0.0)
+
+    cam = params.camera
+    b, ring, mask, reason_w, r0 = synthesise_rings(params, p_true, q_true, key)
+    pose = pose_pipe.pipe_pose(b, ring, mask, params.apex_c, params.axis_c, params.half_angle, r0, axis0,
+                               limits=params.limits)
+    gravity_b = quat.inertial_z_in_body(q_est)
+    body = pose_pipe.pipe_pose_body(pose, cam.R_bc, cam.t_bc, gravity_b)
+
+    # the map: the straight primitive at the ESTIMATED camera centre
+    c_est = p_ref + quat.rotate(q_est, jnp.asarray(cam.t_bc))
+    straight_est, _, o, e1, _, _ = _straight(params.geometry, c_est)
+    foot = o + ((p_ref - o) @ e1) * e1
+    off = quat.rotate(q_est, body.offset_b)
+    off = off - (off @ e1) * e1
+    fix = foot + off
+
+    finite_out = jnp.all(jnp.isfinite(fix)) & jnp.all(jnp.isfinite(pose.axis))
+    reason = (reason_w | pose.reason | jnp.where(straight_est, 0, ESTIMATE_NOT_STRAIGHT)
+              | jnp.where(finite_in, 0, BAD_INPUT) | jnp.where(finite_out, 0, pc.DEGENERATE)).astype(jnp.int32)
+    reliable = reason == 0
+    return {
+        "fix": jnp.where(reliable, fix, 0.0),
+        "map_axis": jnp.where(reliable, e1, 0.0),
+        "offset": jnp.where(reliable, off, 0.0),
+        "axis": jnp.where(reliable, pose.axis, axis0),
+        "reliable": reliable,
+        "reason": reason,
+        "points": jnp.where(jnp.isfinite(pose.n_points), pose.n_points, 0),
+    }
+
+
+# --- the block --------------------------------------------------------------------------------------
+
+
+@pytree_dataclass
+class StructuredLightState:
+    """PRNG key; the frames in flight (oldest first, ``latency_steps + 1``); the last delivered fix;
+    the initial axis for the next frame (camera frame) and whether the last frame was reliable."""
+
+    key: Array
+    queue_fix: Array
+    queue_offset: Array
+    queue_stamp: Array
+    queue_reason: Array
+    queue_points: Array
+    queue_axis: Array
+    position: Array
+    offset: Array
+    map_axis: Array
+    stamp: Array
+    count: Array
+    reliable: Array
+    reason: Array
+    axis: Array
+    last_reliable: Array
+
+
+@dataclass(frozen=True)
+class StructuredLightFix(SensorBlock):
+    """Structured-light in-pipe position fix (module docstring): a drop-in for the "position" block.
+
+    Inputs ``position``, ``attitude`` (true plant pose: image synthesis only), ``estimate_position``
+    (nav.position), ``estimate_attitude`` (ekf.attitude). Outputs ``position`` (3, NED, m),
+    ``attitude`` (4, zeros), ``count``, ``stamp`` (s), ``reliable`` (0/1), ``reason`` (bit mask as a
+    float, :func:`describe_reason`), ``offset_measured`` (3, NED, m), ``map_axis`` (3, NED unit axis e₁
+    of the map pipe of the delivered fix: the direction along which the fix carries no
+    information), ``points`` (ridge points used).
+    ``latency_steps`` (static): delivery delay in frames (default 1).
+    """
+
+    rate_hz: float | None = FRAME_RATE_HZ
+    latency_steps: int = 1
+    inputs: ClassVar[tuple[str, ...]] = ("position", "attitude", "estimate_position", "estimate_attitude")
+    output_labels: dict = field(
+        default_factory=lambda: {"position": ("n", "e", "d"), "attitude": ("w", "x", "y", "z"),
+                                 "offset_measured": ("n", "e", "d"), "map_axis": ("n", "e", "d")},
+        compare=False, hash=False,
+    )
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not (isinstance(self.latency_steps, int) and self.latency_steps >= 0):
+            raise ValueError(f"sensor block {self.name!r}: latency_steps must be an integer >= 0, got {self.latency_steps!r}")
+
+    def _nominal_axis(self, params: StructuredLightParams):
+        return pc.normalize(jnp.sum(jnp.asarray(params.axis_c), axis=0))
+
+    def init(self, params: StructuredLightParams, key) -> StructuredLightState:
+        n = self.latency_steps + 1
+        return StructuredLightState(
+            key=key, queue_fix=jnp.zeros((n, 3)), queue_offset=jnp.zeros((n, 3)), queue_stamp=jnp.zeros(n),
+            queue_reason=jnp.full(n, NO_FRAME, dtype=jnp.int32), queue_points=jnp.zeros(n), queue_axis=jnp.zeros((n, 3)), position=jnp.zeros(3), offset=jnp.zeros(3),
+            map_axis=jnp.zeros(3),
+            stamp=jnp.zeros(()), count=jnp.zeros(()), reliable=jnp.zeros(()), reason=jnp.zeros((), jnp.int32),
+            axis=self._nominal_axis(params), last_reliable=jnp.asarray(False),
+        )
+
+    def step(self, params: StructuredLightParams, state: StructuredLightState, inputs, t):
+        key, k_noise, k_drop = split(state.key, 2)
+        axis0 = jnp.where(state.last_reliable, state.axis, self._nominal_axis(params))
+        m = measure(params, inputs["position"], inputs["attitude"], inputs["estimate_position"],
+                    inputs["estimate_attitude"], axis0, k_noise, state.count > 0)
+        dropped = jax.random.bernoulli(k_drop, params.dropout_probability)
+        reason = (m["reason"] | jnp.where(dropped, DROPPED, 0)).astype(jnp.int32)
+
+        def push(queue, item):
+            return jnp.concatenate([queue[1:], jnp.asarray(item, queue.dtype)[None]], 0)
+
+        qf = push(state.queue_fix, m["fix"])
+        qo = push(state.queue_offset, m["offset"])
+        qs = push(state.queue_stamp, jnp.asarray(t, float))
+        qr = push(state.queue_reason, reason)
+        qn = push(state.queue_points, m["points"])
+        qa = push(state.queue_axis, m["map_axis"])
+        deliver = qr[0] == 0
+        new = StructuredLightState(
+            key=key, queue_fix=qf, queue_offset=qo, queue_stamp=qs, queue_reason=qr, queue_points=qn, queue_axis=qa,
+            position=jnp.where(deliver, qf[0], state.position),
+            offset=jnp.where(deliver, qo[0], state.offset),
+            map_axis=jnp.where(deliver, qa[0], state.map_axis),
+            stamp=jnp.where(deliver, qs[0], state.stamp),
+            count=state.count + jnp.where(deliver, 1.0, 0.0),
+            reliable=jnp.where(deliver, 1.0, 0.0), reason=qr[0],
+            axis=jnp.where(m["reliable"], m["axis"], state.axis), last_reliable=m["reliable"],
+        )
+        outputs = {
+            "position": new.position, "attitude": jnp.zeros(4), "count": new.count, "stamp": new.stamp,
+            "reliable": new.reliable, "reason": new.reason.astype(float), "offset_measured": new.offset,
+            "map_axis": new.map_axis,
+            "points": qn[0],
+        }
+        return new, outputs
