@@ -143,3 +143,21 @@ def test_vertical_pipe_rolls_to_the_exit_pipes_level_axis():
     np.testing.assert_allclose(np.sum(axes[level] * x[level], 1), 0.0, atol=1e-9)
     np.testing.assert_allclose(axes[level][:, 2], 0.0, atol=1e-12)
     assert roll_axes(np.array([[0.0, 0.0, 1.0]]), np.array([0])).shape == (1, 3)
+
+
+def test_perception_localisation_swaps_in_the_structured_light_fix():
+    """--localisation perception: the position block is the structured-light fix, fed the true pose
+    (to synthesise its camera frame) and the estimates (to convert it), and no controller or
+    estimator reads the plant."""
+    from mauv.perception.sensor import StructuredLightFix
+    from mauv.sim import sitl
+
+    m = prepare_mission("straight", "r1", localisation="perception")
+    fix = next(b for b in m.system.blocks if b.name == "position")
+    assert isinstance(fix, StructuredLightFix)
+    c = m.system.connections
+    assert c["position.position"] == "plant.position" and c["position.estimate_position"] == "nav.position"
+    assert c["position.estimate_attitude"] == "ekf.attitude" and c["nav.position"] == "position.position"
+    assert not sitl.controller_inputs_from_plant(m.system)
+    with pytest.raises(ValueError, match="allowed in-pipe, suite, perception"):
+        prepare_mission("straight", "r1", localisation="sonar")

@@ -41,7 +41,14 @@ DEFAULT_SUITE = "consumer"
 #: 1σ per axis at 25 Hz — the light cones on the wall fix the radial position to the millimetre
 #: level at camera rate (25 fps, one frame of latency); 2 % of frames lost (glare, bubbles).
 IN_PIPE_FIX = {"rate_hz": 25.0, "noise_m": 0.003, "latency_s": 0.04, "dropout_probability": 0.02}
-LOCALISATION = ("in-pipe", "suite")
+#: The structured-light localisation (issue 6, ``localisation="perception"``): the camera frames
+#: of the r1_pipe rig at 30 Hz (one frame of latency) become radial fixes
+#: (:class:`mauv.perception.sensor.StructuredLightFix`); the estimator weighs them with this
+#: 1σ (m) — the fix's measured radial scatter at σ = 0.5 px is ≈ 0.3–0.55 mm (the solver's
+#: accuracy carried to the body origin, 85 mm behind the camera).
+PERCEPTION_FIX_NOISE_M = 0.0006
+PERCEPTION_RIG = "r1_pipe"
+LOCALISATION = ("in-pipe", "suite", "perception")
 LOG_RATE_HZ = 50.0
 #: Guidance gains of a mission (keys of :func:`mauv.control.guidance.guidance_params`): the tangent
 #: is read 0.3 s of travel ahead — the attitude loop lags a bend's yaw rate by ≈ 0.27 s in SITL
@@ -85,13 +92,34 @@ class Mission:
         return float(self.route.length)
 
 
-def in_pipe_suite(suite):
-    """``suite`` with its position sensor set to :data:`IN_PIPE_FIX` (enabled, position only)."""
+def in_pipe_suite(suite, fix: dict | None = None):
+    """``suite`` with its position sensor set to ``fix`` (default :data:`IN_PIPE_FIX`; enabled,
+    position only)."""
     from mauv.sensors.suite import suite_from_dict
 
+    fix = IN_PIPE_FIX if fix is None else fix
     data = suite.model_dump()
-    data["position"].update(enabled=True, attitude=False, attitude_noise_deg=0.0, **IN_PIPE_FIX)
-    return suite_from_dict(data, f"{suite.source} (in-pipe localisation fix: {IN_PIPE_FIX})")
+    data["position"].update(enabled=True, attitude=False, attitude_noise_deg=0.0, **fix)
+    return suite_from_dict(data, f"{suite.source} (in-pipe localisation fix: {fix})")
+
+
+def _with_structured_light(system, params, network, p0):
+    """The SITL system with its position sensor replaced by the structured-light fix of
+    :data:`PERCEPTION_RIG` (same block name and outputs; the velocity estimator's weight was set
+    by the suite above). The fix reads the true pose to synthesise its camera frame (like every
+    sensor) and the ESTIMATES (``nav.position``, ``ekf.attitude``) to turn it into a NED fix."""
+    from mauv.perception.rig import load_rig
+    from mauv.perception.sensor import StructuredLightFix, structured_light_params
+    from mauv.sim.system import System
+
+    fix = StructuredLightFix("position")
+    blocks = [fix if b.name == "position" else b for b in system.blocks]
+    connections = {k: v for k, v in system.connections.items() if not k.startswith("position.")}
+    connections.update({"position.position": "plant.position", "position.attitude": "plant.attitude",
+                        "position.estimate_position": "nav.position", "position.estimate_attitude": "ekf.attitude"})
+    params = {**params, "position": structured_light_params(load_rig(PERCEPTION_RIG), network.geometry,
+                                                            start_position=p0)}
+    return System(blocks, connections, system.base_dt), params
 
 
 def hull_envelope(design) -> tuple[float, float]:
@@ -149,7 +177,9 @@ def prepare_mission(
     :class:`mauv.mission.planner.MissionPlanningError` (start/target unknown, unreachable, or only
     reachable through pipes, bends or turns the hull does not pass), ``ValueError`` (options).
     ``localisation``: "in-pipe" replaces the suite's position sensor by :data:`IN_PIPE_FIX`;
-    "suite" flies the suite's own position fix.
+    "suite" flies the suite's own position fix; "perception" replaces it by the structured-light
+    fix of the :data:`PERCEPTION_RIG` camera (radial position from the light rings in straight
+    pipes, along-pipe position from odometry, no fix in bends, reducers and chambers).
     """
     from mauv.bench.estimation import calibrated_suite
     from mauv.control.config import load_controller
@@ -185,6 +215,11 @@ def prepare_mission(
         sensors = calibrated_suite(sensors)
     if localisation == "in-pipe":
         sensors = in_pipe_suite(sensors)
+    elif localisation == "perception":
+        from mauv.perception.sensor import FRAME_RATE_HZ
+
+        sensors = in_pipe_suite(sensors, {"rate_hz": FRAME_RATE_HZ, "noise_m": PERCEPTION_FIX_NOISE_M,
+                                          "latency_s": 1.0 / FRAME_RATE_HZ, "dropout_probability": 0.0})
     ctrl = load_controller(spec.design.name, vp)
     p0, q0 = start_pose(reference)
     plant = WorldPlantBlock("plant", rate_hz=sitl.PLANT_RATE_HZ)
@@ -195,6 +230,8 @@ def prepare_mission(
                               **{**GUIDANCE_TUNING, **(guidance_options or {})})
     system, params = sitl.sitl_system(vp, sensors, ctrl, controller, plant=plant, plant_params=plant_params,
                                       guidance=guidance, guidance_params=gparams)
+    if localisation == "perception":
+        system, params = _with_structured_light(system, params, network, p0)
     assert not sitl.controller_inputs_from_plant(system), "a controller or estimator reads the plant's state"
     log_period = 1.0 / LOG_RATE_HZ
     duration = math.ceil(DURATION_MARGIN * travel_time_estimate(reference) / log_period) * log_period

@@ -32,12 +32,13 @@ R_BC = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])  # camera �
 
 
 def r1_fisheye(R_bc=R_BC, t_bc=(0.085, 0.0, 0.0)) -> camera.Camera:
-    """The contract's r1 fisheye: 640×480, fx = fy = 130 px, c = (319.5, 239.5),
-    k = (0.02, −0.005, 0.001, 0), field 200° (θ_max = 100°), looking along body x."""
-    return camera.make_camera(
-        model="fisheye", width=640, height=480, fx=130.0, fy=130.0, cx=319.5, cy=239.5,
-        max_field_angle=math.radians(100.0), dist=[0.02, -0.005, 0.001, 0.0], R_bc=R_bc, t_bc=t_bc,
-    )
+    """The r1 fisheye of the shipped ``r1_pipe`` rig (``mauv/data/perception/r1_pipe.toml``:
+    640×480, fx = fy = 130 px, field 200°), mounted at ``R_bc``, ``t_bc``."""
+    from mauv.core.pytree import replace
+    from mauv.perception.rig import load_rig
+
+    cam = load_rig("r1_pipe").camera
+    return replace(cam, R_bc=np.asarray(R_bc, float), t_bc=np.asarray(t_bc, float))
 
 
 @dataclass(frozen=True)
@@ -57,13 +58,13 @@ class Rig:
 
 
 def r1_pipe_rig() -> Rig:
-    """The contract's "r1_pipe": two coaxial ring projectors on the body x axis."""
-    return Rig(
-        camera=r1_fisheye(), R_bc=R_BC, t_bc=np.array([0.085, 0.0, 0.0]),
-        apex_b=np.array([[0.030, 0.0, 0.0], [0.045, 0.0, 0.0]]),
-        axis_b=np.array([[1.0, 0.0, 0.0], [1.0, 0.0, 0.0]]),
-        half_angle=np.radians([50.0, 35.0]), names=("near", "far"),
-    )
+    """The shipped ``r1_pipe`` rig (two coaxial ring projectors on the body x axis) as a study
+    :class:`Rig` (whose fields the studies vary)."""
+    from mauv.perception.rig import load_rig
+
+    r = load_rig("r1_pipe")
+    return Rig(camera=r.camera, R_bc=r.R_bc, t_bc=r.t_bc, apex_b=r.apex_b, axis_b=r.axis_b,
+               half_angle=r.half_angle, names=r.names)
 
 
 def r1_channel_rig(apex_x=0.070, apex_offset=0.034 * math.cos(math.radians(45.0)), tilt_deg=50.0,

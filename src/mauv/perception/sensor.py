@@ -108,8 +108,9 @@ WALL_TOL_M = 1e-6
 R1_PIPE_RIG: pose_study.Rig = pose_study.r1_pipe_rig()
 """The contract's "r1_pipe" rig (fisheye 640×480 at t_bc = (0.085, 0, 0) looking forward, rings
 "near" 50° from (0.030, 0, 0) and "far" 35° from (0.045, 0, 0)). Its numbers live in ONE place,
-:func:`mauv.perception.pose_study.r1_pipe_rig`; swap this constant (e.g. for a rig loaded from
-TOML) to change the rig everywhere the sensor is built."""
+the shipped rig file ``mauv/data/perception/r1_pipe.toml`` (via
+:func:`mauv.perception.pose_study.r1_pipe_rig`); pass another rig to
+:func:`structured_light_params` to fly a different one."""
 
 # --- reason bits of the sensor (above the pose solver's bits, pose_common) -----------------------
 NOT_STRAIGHT = 1 << 12
