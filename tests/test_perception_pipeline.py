@@ -40,7 +40,7 @@ def test_pipe_pose_from_a_rendered_frame(pipe_case):
     rig, image, R_wc, c = pipe_case
     pose, det = pipeline.pipe_pose_from_image(image, rig, 0.08)
     assert bool(pose.reliable)
-    assert det.counts.tolist() == [300, 300] and det.n_outliers == 0
+    assert det.counts.tolist() == [200, 200] and det.n_outliers == 0
     a_true = R_wc.T @ np.array([1.0, 0.0, 0.0])
     off_true = R_wc.T @ (c - np.array([c[0], 0.0, 1.0]))
     assert np.linalg.norm(np.asarray(pose.offset) - off_true) < 5e-5            # < 0.05 mm

@@ -13,7 +13,7 @@
    poses, with the renderer's shot and read noise and PSF blur; the same errors against the true
    pose, and how many frames are reliable.
 4. **Speed**: wall time per frame of features + pose (ridges, curves, labels, bearings, solver) and
-   of the renderer, median over the rendered frames after warm-up. For the one-core figures run it
+   of the renderer (float32 rays), median over the rendered frames after warm-up. For the one-core figures run it
    as ``benchmarks/perception.sh`` does (``taskset -c 0`` and single-threaded XLA / OpenCV).
 """
 
@@ -101,7 +101,9 @@ def rendered_pipe(rig, n: int = 40, seed: int = 0, max_offset: float = 0.012, ma
     prim = net.primitives[0]
     geom = net.geometry
     cap = render.scene_capacity(geom, 0.6)
-    bear = camera.pixel_bearings(rig.camera)
+    # float32 rays: ≈ 2.5× faster, hit points to ~1e-5 m (the image is the same to the noise)
+    bear, valid = camera.pixel_bearings(rig.camera)
+    bear = (jnp.asarray(bear, jnp.float32), valid)
     projs = rig.projectors()
     sig = pipeline.signatures(rig)
     rng = np.random.default_rng(seed)
@@ -141,7 +143,7 @@ def rendered_pipe(rig, n: int = 40, seed: int = 0, max_offset: float = 0.012, ma
             "radial_offset_rms_mm": 1e3 * _rms(off[rel]),
             "pitch_rms_deg": _rms(tilt[rel, 1]), "yaw_rms_deg": _rms(tilt[rel, 0]),
             "points_per_ring_median": np.median([r_["counts"] for r_ in rows], axis=0).tolist(),
-            "render_ms_median": 1e3 * float(np.median(t_render)),
+            "render_ms_median": 1e3 * float(np.median(t_render)), "render_dtype": "float32",
             "features_pose_ms_median": 1e3 * float(np.median(t_pose)),
             "features_pose_ms_p90": 1e3 * float(np.percentile(t_pose, 90))}
 

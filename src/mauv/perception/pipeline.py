@@ -43,10 +43,15 @@ from mauv.perception.rig import Rig
 
 MAX_LABEL_SCORE = 0.6
 """A curve farther than this (signature score, ≈ rad) from every projector's light is an outlier."""
-IMAGE_PLANE_LIMITS = dataclasses.replace(pose_mod.DEFAULT_LIMITS, iterations=16)
+IMAGE_PLANE_LIMITS = dataclasses.replace(pose_mod.DEFAULT_LIMITS, iterations=16, max_residual_rad=0.002)
 """Solver limits for planes from real/rendered ridges: 16 refinement iterations instead of 8 (the
 robust IRLS converges linearly, and ridge errors correlated along the curve — Steger's curvature
-shift, the PSF — need more steps to meet the convergence test than independent pixel noise)."""
+shift, the PSF — need more steps to meet the convergence test than independent pixel noise), and
+a residual limit of 2 mrad (≈ 0.26 px at the r1 fisheye's 130 px/rad) instead of 20: ridge
+centres on a frame are good to ≈ 0.03 px (0.15–0.25 mrad measured on rendered channel frames), so
+a curve that misses one plane by ten times that is not one wall's ellipse — light spilling over a
+channel corner onto the next wall, or two curves merged — and must not become a confident plane
+(measured: every such plane in the rendered benchmark was 3–10° off)."""
 LABEL_MARGIN = 0.5
 """A curve whose best score is not below this fraction of its second best is ambiguous (outlier)."""
 
@@ -92,7 +97,7 @@ def signatures(rig: Rig) -> tuple[np.ndarray, np.ndarray]:
 
 
 def detect(image, rig: Rig, *, sigma_px: float = 1.0, min_points: int = 30,
-           max_points: int = 300, signature=None) -> RingDetections:
+           max_points: int = 200, signature=None) -> RingDetections:
     """Steps 1–4 of the module docstring on one frame (H, W) of the rig's camera."""
     ridges = features.extract_ridges(image, sigma_px)
     K = len(rig.cones)
@@ -101,7 +106,7 @@ def detect(image, rig: Rig, *, sigma_px: float = 1.0, min_points: int = 30,
     groups = features.group_curves(ridges, min_points=min_points)
     theta, mean = signatures(rig) if signature is None else signature
     _, axis_c, _ = rig.in_camera()
-    b_all, ok_all = (np.asarray(x) for x in cam_mod.unproject(rig.camera, ridges.uv))
+    b_all, ok_all = _bearings(rig, ridges.uv)
     picked = [[] for _ in range(K)]
     outliers = 0
     for g in groups:
@@ -147,6 +152,26 @@ def _padded(det: RingDetections, n: int):
 
 
 @lru_cache(maxsize=None)
+def _unproject():
+    return jax.jit(cam_mod.unproject)
+
+
+_BUCKET = 512
+
+
+def _bearings(rig: Rig, uv):
+    """Unit bearings and validity of pixel points, through one compiled unprojection per
+    :data:`_BUCKET`-sized point count (a frame's ridge count varies; padding keeps it compiled)."""
+    n = len(uv)
+    size = _BUCKET * max(1, -(-n // _BUCKET))
+    padded = np.empty((size, 2))
+    padded[:n] = uv
+    padded[n:] = (float(rig.camera.cx), float(rig.camera.cy))
+    b, ok = jax.device_get(_unproject()(rig.camera, padded))
+    return b[:n], ok[:n]
+
+
+@lru_cache(maxsize=None)
 def _pipe_solver():
     return jax.jit(pose_mod.pipe_pose)
 
@@ -157,19 +182,19 @@ def _plane_solver():
 
 
 def pipe_pose_from_image(image, rig: Rig, radius: float, *, axis0=None, sigma_px: float = 1.0,
-                         max_points: int = 300, signature=None):
+                         max_points: int = 200, signature=None):
     """(PipePose, RingDetections) of one frame in a round pipe of ``radius`` (m)."""
     det = detect(image, rig, sigma_px=sigma_px, max_points=max_points, signature=signature)
     b, lab, mask = _padded(det, max_points * len(rig.cones))
     apex_c, axis_c, beta = rig.in_camera()
-    args = (jnp.asarray(b), jnp.asarray(lab), jnp.asarray(mask), jnp.asarray(apex_c), jnp.asarray(axis_c),
-            jnp.asarray(beta), float(radius))
-    pose = _pipe_solver()(*args) if axis0 is None else _pipe_solver()(*args, jnp.asarray(axis0))
-    return jax.tree_util.tree_map(np.asarray, pose), det
+    # NumPy arguments straight into the compiled solver (cheaper than one jnp.asarray per argument)
+    args = (b, lab, mask, apex_c, axis_c, beta, np.float64(radius))
+    pose = _pipe_solver()(*args) if axis0 is None else _pipe_solver()(*args, np.asarray(axis0, float))
+    return jax.device_get(pose), det
 
 
 def plane_poses_from_image(image, rig: Rig, gravity_c, wall_kinds, *, sigma_px: float = 1.0,
-                           max_points: int = 300, signature=None, limits=IMAGE_PLANE_LIMITS):
+                           max_points: int = 200, signature=None, limits=IMAGE_PLANE_LIMITS):
     """([PlanePose per cone], RingDetections): each cone's wall (normal, distance, camera frame);
     ``wall_kinds`` per cone: "vertical" | "horizontal" | "unknown" (the IMU choice of the two
     closed-form solutions, :func:`mauv.perception.pose.choose_plane`)."""
@@ -182,7 +207,8 @@ def plane_poses_from_image(image, rig: Rig, gravity_c, wall_kinds, *, sigma_px: 
         b, _, mask = _padded(sub, max_points)
         pose = _plane_solver()(jnp.asarray(b), jnp.asarray(mask), jnp.asarray(apex_c[k]), jnp.asarray(axis_c[k]),
                                jnp.asarray(beta[k]), jnp.asarray(gravity_c), wall_kind=wall_kinds[k], limits=limits)
-        out.append(jax.tree_util.tree_map(np.asarray, pose))
+        out.append(pose)
+    out = jax.device_get(out)
     return out, det
 
 
