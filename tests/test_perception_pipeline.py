@@ -107,3 +107,27 @@ def test_perceive_render_cli_writes_the_run_folder(tmp_path):
     assert {"frame.png", "overlay.png", "summary.json"} <= {p.name for p in folder.iterdir()}
     bad = CliRunner().invoke(app, ["perceive", "render", "--position", "2,0.5,1", "--out", str(tmp_path)])
     assert bad.exit_code == 2 and "not in the water" in bad.output
+
+
+def test_mission_report_shows_camera_frames_along_a_logged_path():
+    """frames_along renders a logged trajectory's true poses; a straight-pipe frame yields a
+    confident pose, a frame in a bend does not, and the report embeds both with captions."""
+    from mauv.io.mission_report import _camera_html
+    from mauv.io.perceive_run import frames_along
+
+    net = load_world("lab")
+    rig = load_rig("r1_pipe")
+    straight = next(p for p in net.primitives if p.kind == "straight" and p.length > 1.0)
+    bend = next(p for p in net.primitives if p.kind == "arc")
+    poses = []
+    for prim, s in ((straight, 0.5 * straight.length), (bend, 0.5 * bend.length)):
+        t = prim.tangent_at(s)
+        poses.append((prim.point_at(s), quat.from_euler(0.0, -math.asin(t[2]), math.atan2(t[1], t[0]))))
+    frames = frames_along(net, rig, np.array([0.0, 10.0]), np.stack([p for p, _ in poses]),
+                          np.stack([np.asarray(q) for _, q in poses]), every_s=10.0)
+    assert [f["t"] for f in frames] == [0.0, 10.0]
+    first, second = (f["summary"]["pose"] for f in frames)
+    assert first["reliable"] and first["offset_error_mm"] < 0.05
+    assert not second["reliable"]
+    html = _camera_html(frames, "r1_pipe")
+    assert html.count("data:image/png;base64,") == 2 and "no confident pose" in html and "offset error" in html

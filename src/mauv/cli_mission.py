@@ -40,6 +40,7 @@ def mission(
     seed: Annotated[int, typer.Option(help="PRNG seed (sensor noise; same seed, bit-identical run).")] = 0,
     batch: Annotated[int, typer.Option(min=0, help="Fly this many missions in one vmapped batch (different seeds, ±spread parameter errors).")] = 0,
     spread: Annotated[float, typer.Option(min=0.0, max=0.5, help="Batch: plant damping and added mass scaled by U(1 ± spread) per axis.")] = 0.1,
+    camera_every: Annotated[float, typer.Option(min=0.0, help="Render the r1_pipe camera's frames at the true poses every this many seconds for the report (0: none).")] = 20.0,
     out: Annotated[Path, typer.Option(help="Folder under which the run folder is created.")] = Path("runs"),
 ) -> None:
     """Fly the vehicle from its launch point to a target node and back, through the pipe network,
@@ -93,7 +94,7 @@ def mission(
 
         diverged = str(exc)
         run = evaluate_run(m, exc.result, time.perf_counter() - start_wall)
-    folder = write_mission_run(m, run, out, seed=seed, diverged=diverged)
+    folder = write_mission_run(m, run, out, seed=seed, diverged=diverged, camera_every_s=camera_every)
     if diverged:
         err.print(f"[bold red]diverged[/]: {diverged}\nlog so far written to {folder}", highlight=False)
         raise typer.Exit(3)

@@ -25,6 +25,7 @@ browser check reads.
 
 from __future__ import annotations
 
+import base64
 import html
 import json
 from collections.abc import Mapping, Sequence
@@ -410,6 +411,9 @@ th{background:#f3f5f7} td.num{text-align:right;font-variant-numeric:tabular-nums
 .ok{background:#27ae60}.bad{background:#c0392b}.muted{color:#777;font-size:13px}
 #report-status{font-size:13px;color:#777} #report-status.error{color:#c0392b;font-weight:600}
 details{margin:8px 0} .plot{margin:6px 0 18px}
+.frames{display:flex;flex-wrap:wrap;gap:10px} figure.frame{margin:0;width:320px}
+figure.frame img{width:320px;height:240px;background:#000;display:block}
+figure.frame figcaption{font-size:12px;color:#555;margin-top:3px}
 """
 
 _STATUS_JS = """
@@ -477,6 +481,34 @@ def _route_html(route) -> str:
     return "<p>" + "<br>".join(parts) + "</p>"
 
 
+def _frame_caption(frame: dict) -> str:
+    pose = frame["summary"].get("pose", {})
+    head = f"t = {frame['t']:.1f} s"
+    if pose.get("solver") == "cone–cylinder":
+        if pose.get("reliable"):
+            return (f"{head} · pipe pose: offset error {pose['offset_error_mm']:.3f} mm, "
+                    f"axis error {pose['axis_error_deg']:.3f}°")
+        return f"{head} · no confident pose: {pose.get('reason', '')}"
+    walls = pose.get("walls", [])
+    return f"{head} · {sum(w['reliable'] for w in walls)} of {len(walls)} walls reliable"
+
+
+def _camera_html(frames: Sequence[dict], rig: str) -> str:
+    """The "Camera frames" section: overlay PNGs (base64) with captions, or nothing."""
+    if not frames:
+        return ""
+    cells = "".join(
+        f"<figure class=frame><img alt='camera frame at t = {f['t']:.1f} s' src='data:image/png;base64,"
+        f"{base64.b64encode(f['png']).decode('ascii')}'><figcaption>{html.escape(_frame_caption(f))}</figcaption></figure>"
+        for f in frames)
+    return (f"<h2 id='camera'>Camera frames ({html.escape(rig)} rig)</h2>"
+            "<p class=muted>Rendered at the vehicle's true pose every few seconds of the run (mauv.perception.render: "
+            "ray-cast light on the walls, shot and read noise, blur); the ridge points the perception front end "
+            "detected are drawn in their projector's colour, and the caption gives the pose read back from the "
+            "frame against the true wall (docs/perception.md). In bends, tees and chambers the pipe solver "
+            f"rightly gives no confident pose.</p><div class=frames>{cells}</div>")
+
+
 def write_mission_report(
     path,
     *,
@@ -488,12 +520,16 @@ def write_mission_report(
     route=None,
     title: str = "mauv mission",
     max_points: int = MAX_POINTS,
+    camera_frames: Sequence[dict] = (),
+    camera_rig: str = "",
 ) -> Path:
     """Write the self-contained HTML mission report to ``path`` and return the path.
 
     ``result_signals`` and ``time``: the mission log (``SimResult.signals``/``.time`` of one run);
     ``metrics``: :func:`mauv.mission.metrics.mission_metrics` of it; ``events``: the contact events;
-    ``route``: the planned route (``nodes_out``, ``nodes_back``, ``length``, ``turns``) or None.
+    ``route``: the planned route (``nodes_out``, ``nodes_back``, ``length``, ``turns``) or None;
+    ``camera_frames``: :func:`mauv.io.perceive_run.frames_along` of the run (overlay PNGs with the
+    pose read from each), shown in a "Camera frames" section; ``camera_rig`` names their rig.
     """
     figs = mission_figures(network=network, result_signals=result_signals, time=time, events=events, route=route,
                            max_points=max_points)
@@ -523,6 +559,7 @@ def write_mission_report(
         contacts_html = f"<details><summary>{len(crow)} contact events (click to show the table)</summary>{contacts_html}</details>"
     all_rows = [[k, json.dumps(v) if not isinstance(v, float) else f"{v:.6g}"] for k, v in metrics.items()]
     world = html.escape(f"{getattr(network, 'name', '')}: {getattr(network, 'description', '')}")
+    camera_html = _camera_html(camera_frames, camera_rig)
     doc = f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8"><title>{html.escape(title)}</title>
 <meta name="viewport" content="width=device-width, initial-scale=1">
@@ -542,6 +579,7 @@ def write_mission_report(
 <h2 id="contacts">Contact events</h2>
 {contacts_html}
 {''.join(plots[1:])}
+{camera_html}
 <h2 id="metrics">All metrics</h2>
 <details><summary>{len(all_rows)} values (units in the names)</summary>{_table(["metric", "value"], all_rows, [False, True], "all-metrics")}</details>
 </body></html>
