@@ -23,6 +23,9 @@ C. Steger, "An unbiased detector of curvilinear structures", IEEE TPAMI 20(2), 1
 
 Only pixels whose Laplacian ``tr H`` is below ``−0.7 threshold`` are examined (a line point has
 ``λ_max ≈ 0``, so ``tr H ≈ λ``): one cheap full-image pass selects the few percent that matter.
+The full-image passes write into per-thread buffers reused frame to frame, and the medians of the
+noise estimate first try the frame's constant background (exact; two counts instead of a
+partition on a dark structured-light frame).
 Besides Steger's test we require ``|t| ≤ ½``: the square test alone admits ``|t|`` up to 1/√2
 on diagonal lines, where the Taylor step's error (∝ |t|³) is almost three times larger, and the
 naive digital line (``|t| ≤ ½ max(|nₓ|, |n_y|)``) is still inside, so no gaps open. Without an
@@ -55,12 +58,14 @@ Ellipses: :mod:`mauv.perception.ellipse` (re-exported here).
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import lru_cache
 
 import cv2
 import numpy as np
-from scipy.sparse import coo_matrix
+from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
@@ -165,15 +170,65 @@ class RidgePoints:
         )
 
 
-def _median(x: np.ndarray) -> float:
-    """Median (upper median for an even count: one partition, no averaging)."""
+def _median(x: np.ndarray, guess: float | None = None) -> float:
+    """Median (upper median for an even count: one partition, no averaging).
+
+    ``guess``: a likely value (a dark frame's constant background): it is the median exactly
+    when fewer than k + 1 values lie below it and at least k + 1 at or below it (k = n // 2),
+    two counts instead of the partition."""
     k = x.size // 2
+    if guess is not None:
+        below = np.count_nonzero(x < guess)
+        if below <= k < below + np.count_nonzero(x == guess):
+            return float(guess)
     return float(np.partition(x, k)[k])
 
 
 def _stencil_offsets(W: int) -> np.ndarray:
     """Flat-index offsets of the 3×3 stencil: centre, right, left, down, up, the four diagonals."""
     return np.array([0, 1, -1, W, -W, W + 1, W - 1, -W + 1, -W - 1], dtype=np.int64)
+
+
+class _Workspace(threading.local):
+    """Per-thread full-image buffers of :func:`extract_ridges` (smoothed image, Laplacian,
+    candidate mask), reused frame to frame: a fresh 1.2 MB output per pass costs its page faults
+    and cache misses on every frame (measured on 640×480 with cold caches: Gaussian 0.67 → 0.35 ms,
+    Laplacian 0.53 → 0.35 ms). Nothing of them outlives a call (the results are fresh arrays)."""
+
+    shape: tuple[int, int] | None = None
+
+    def get(self, H: int, W: int) -> _Workspace:
+        if self.shape != (H, W):
+            self.L = np.empty((H, W), np.float32)
+            self.lap = np.empty((H, W), np.float32)
+            self.cand = np.empty((H, W), bool)
+            self.shape = (H, W)
+        return self
+
+
+_WORKSPACE = _Workspace()
+
+
+def _workspace(H: int, W: int) -> _Workspace:
+    return _WORKSPACE.get(H, W)
+
+
+@lru_cache(maxsize=32)
+def _gaussian_kernel(ksize: int, sigma: float) -> np.ndarray:
+    """The float32 Gaussian smoothing kernel (ksize, 1), ``cv2.getGaussianKernel``."""
+    g = cv2.getGaussianKernel(ksize, sigma, cv2.CV_32F)
+    g.flags.writeable = False
+    return g
+
+
+@lru_cache(maxsize=32)
+def _noise_gain(ksize: int, sigma: float) -> float:
+    """``‖k_g‖/‖k_h‖``: localisation σ_t per unit L_uu noise per unit strength (see extract_ridges)."""
+    g64 = cv2.getGaussianKernel(ksize, sigma, cv2.CV_64F).ravel()
+    z = np.zeros(1)
+    k_g = 0.5 * (np.r_[g64, z, z] - np.r_[z, z, g64])
+    k_h = np.r_[z, z, g64] - 2.0 * np.r_[z, g64, z] + np.r_[g64, z, z]
+    return math.sqrt(float(k_g @ k_g)) / math.sqrt(float(k_h @ k_h))
 
 
 def _check_image(image) -> np.ndarray:
@@ -227,9 +282,9 @@ def extract_ridges(
 
     src = img if img.dtype in (np.uint8, np.uint16, np.float32) else img.astype(np.float32)
     ksize = 2 * math.ceil(3.0 * sigma) + 1  # ±3σ (OpenCV's own choice for 8-bit images)
-    g = cv2.getGaussianKernel(ksize, sigma, cv2.CV_32F)
-    L = cv2.sepFilter2D(src, cv2.CV_32F, g, g, borderType=cv2.BORDER_REFLECT)
-    lap = cv2.Laplacian(L, cv2.CV_32F, ksize=1)  # [[0,1,0],[1,−4,1],[0,1,0]] = tr H of the stencils below
+    g = _gaussian_kernel(ksize, sigma)
+    work = _workspace(H, W)
+    L = cv2.sepFilter2D(src, cv2.CV_32F, g, g, dst=work.L, borderType=cv2.BORDER_REFLECT)
 
     # robust noise of the second-derivative response (L_uu and L_vv pooled) and the background
     # level, on a sparse grid of pixels
@@ -246,25 +301,27 @@ def extract_ridges(
     resp = np.concatenate([huu.ravel(), hvv.ravel()])
     if resp.size < 16:
         raise ValueError("extract_ridges: mask: selects too few pixels to estimate the noise (< 8)")
-    med = _median(resp)
-    noise = _MAD_TO_SIGMA * _median(np.abs(resp - med))
-    background = _median(Lc.ravel())
+    lo, hi, _, _ = cv2.minMaxLoc(L)
+    med = _median(resp, 0.0)
+    resp -= med
+    noise = _MAD_TO_SIGMA * _median(np.abs(resp, out=resp), 0.0)
+    background = _median(Lc.ravel(), lo)
     if threshold is None:
-        lo, hi = float(L.min()), float(L.max())
         thr = max(float(k_sigma) * noise, 1e-3 * (hi - lo) / (sigma * sigma), 1e-12)
     else:
         thr = float(threshold)
 
-    cand = lap < -_PRESELECT * thr
+    lap = cv2.Laplacian(L, cv2.CV_32F, dst=work.lap, ksize=1)  # [[0,1,0],[1,−4,1],[0,1,0]] = tr H below
+    cand = np.less(lap, -_PRESELECT * thr, out=work.cand)
     cand[0, :] = cand[-1, :] = False
     cand[:, 0] = cand[:, -1] = False
     if mask is not None:
         cand &= mask
     idx = np.flatnonzero(cand)
+    Lf = L.ravel()
 
     # stage 1 (float32, every candidate): Hessian by central differences, its smallest
     # eigenvalue, keep the strong ones
-    Lf = L.ravel()
     nb = Lf[idx[None, :] + _stencil_offsets(W)[:, None]]  # (9, N): c, r, l, d, u, dr, dl, ur, ul
     c = nb[0]
     hxx = nb[1] + nb[2] - 2.0 * c
@@ -304,8 +361,8 @@ def extract_ridges(
     # non-maximum suppression of the strength along the (8-neighbour rounded) normal
     if idx.size:
         cut = math.sin(math.pi / 8.0)
-        du = np.where(nx > cut, 1, np.where(nx < -cut, -1, 0))
-        dv = np.where(ny > cut, 1, np.where(ny < -cut, -1, 0))
+        du = (nx > cut).astype(np.int64) - (nx < -cut)
+        dv = (ny > cut).astype(np.int64) - (ny < -cut)
         off = dv * W + du
 
         def strength_at(j):  # strength of the accepted pixel j (idx is sorted), 0 if none
@@ -320,11 +377,7 @@ def extract_ridges(
     # σ_t = σ_pixel ‖k_g‖/|λ| with k_g = ½(G(x−1) − G(x+1)) ⊗ G(y) (the same for any direction
     # n); the pixel noise follows from the measured L_uu noise, σ_pixel = noise/‖k_h‖ with
     # k_h = (G(x+1) − 2G(x) + G(x−1)) ⊗ G(y)
-    g64 = cv2.getGaussianKernel(ksize, sigma, cv2.CV_64F).ravel()
-    z = np.zeros(1)
-    k_g = 0.5 * (np.r_[g64, z, z] - np.r_[z, z, g64])
-    k_h = np.r_[z, z, g64] - 2.0 * np.r_[z, g64, z] + np.r_[g64, z, z]
-    loc_sigma = (noise / math.sqrt(float(k_h @ k_h))) * math.sqrt(float(k_g @ k_g)) / strength
+    loc_sigma = (noise * _noise_gain(ksize, sigma)) / strength
 
     v_pix, u_pix = np.divmod(idx, W)
     uv = np.stack([u_pix + t * nx, v_pix + t * ny], axis=1)
@@ -358,6 +411,8 @@ def extract_ridges(
 
 
 _HALF_NEIGHBOURS = [(1, 0), (1, 1), (0, 1), (-1, 1)]  # each 8-neighbour pair once
+_HALF_OFFSET_U = np.array([du for du, _ in _HALF_NEIGHBOURS], dtype=np.int64)
+_HALF_OFFSET_V = np.array([dv for _, dv in _HALF_NEIGHBOURS], dtype=np.int64)
 
 
 def group_curves(
@@ -403,21 +458,24 @@ def group_curves(
     order = np.argsort(flat, kind="stable")
     flat_sorted = flat[order]
     cos_link = math.cos(math.radians(float(link_angle_deg)))
-    ei, ej, epi, epj = [], [], [], []
-    for du, dv in _HALF_NEIGHBOURS:
-        target = flat + dv * (W + 2) + du
-        pos = np.minimum(np.searchsorted(flat_sorted, target), n - 1)
-        i = np.flatnonzero(flat_sorted[pos] == target)
-        j = order[pos[i]]
-        ok = np.abs(nx[i] * nx[j] + ny[i] * ny[j]) >= cos_link
-        i, j = i[ok], j[ok]
-        ei.append(i)
-        ej.append(j)
-        epi.append(du * tx[i] + dv * ty[i])  # where j lies along i's tangent
-        epj.append(-(du * tx[j] + dv * ty[j]))  # where i lies along j's tangent
-    ei, ej = np.concatenate(ei), np.concatenate(ej)
-    epi, epj = np.concatenate(epi), np.concatenate(epj)
-    _, frag = connected_components(coo_matrix((np.ones(ei.size, np.int8), (ei, ej)), shape=(n, n)), directed=False)
+    # all four half-neighbourhood directions at once (direction-major edge order)
+    target = (flat[None, :] + _HALF_OFFSET_V[:, None] * (W + 2) + _HALF_OFFSET_U[:, None]).ravel()
+    pos = np.minimum(np.searchsorted(flat_sorted, target), n - 1)
+    hit = np.flatnonzero(flat_sorted[pos] == target)
+    d, ei = np.divmod(hit, n)
+    ej = order[pos[hit]]
+    ok = np.abs(nx[ei] * nx[ej] + ny[ei] * ny[ej]) >= cos_link
+    d, ei, ej = d[ok], ei[ok], ej[ok]
+    du, dv = _HALF_OFFSET_U[d], _HALF_OFFSET_V[d]
+    epi = du * tx[ei] + dv * ty[ei]  # where j lies along i's tangent
+    epj = -(du * tx[ej] + dv * ty[ej])  # where i lies along j's tangent
+    # fragments: weakly connected components of the link graph (CSR built directly: cheaper
+    # than scipy's COO conversion)
+    indptr = np.zeros(n + 1, np.int32)
+    np.cumsum(np.bincount(ei, minlength=n), out=indptr[1:])
+    by_row = np.argsort(ei, kind="stable")
+    graph = csr_matrix((np.ones(ei.size, np.int8), ej[by_row].astype(np.int32), indptr), shape=(n, n))
+    _, frag = connected_components(graph, directed=True, connection="weak")
     counts = np.bincount(frag)
     kept = np.flatnonzero(counts[frag] >= max(int(min_fragment), 1))
     if kept.size == 0:
