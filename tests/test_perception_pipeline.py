@@ -131,3 +131,25 @@ def test_mission_report_shows_camera_frames_along_a_logged_path():
     assert not second["reliable"]
     html = _camera_html(frames, "r1_pipe")
     assert html.count("data:image/png;base64,") == 2 and "no confident pose" in html and "offset error" in html
+
+
+def test_rings_falling_into_a_bend_are_not_a_confident_pipe_pose():
+    """Camera 40 mm before a straight's end: the far ring (74 mm ahead) lands in the bend, off the
+    cylinder the solver fits; the residual test (against the ridges' own noise) flags it, while the
+    same pose 0.5 m back along the straight is confident."""
+    net = load_world("lab")
+    rig = load_rig("r1_pipe")
+    idx = next(i for i, p in enumerate(net.primitives) if p.kind == "arc")
+    bend = net.primitives[idx]
+    straight = next(p for p in net.primitives if p.kind == "straight" and np.allclose(p.end, bend.start, atol=1e-6))
+    t = straight.e1
+    q = quat.from_euler(0.0, -math.asin(t[2]), math.atan2(t[1], t[0]))
+    results = []
+    for back in (0.085 + 0.04, 0.5):
+        p = straight.end - back * t
+        _, image, R_wc, c = _frame(rig, "lab", p, q)
+        pose, det = pipeline.pipe_pose_from_image(image, rig, straight.r0)
+        results.append(pose)
+    near_bend, clear = results
+    assert bool(clear.reliable)
+    assert not bool(near_bend.reliable)

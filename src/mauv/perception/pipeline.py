@@ -43,15 +43,16 @@ from mauv.perception.rig import Rig
 
 MAX_LABEL_SCORE = 0.6
 """A curve farther than this (signature score, ≈ rad) from every projector's light is an outlier."""
-IMAGE_PLANE_LIMITS = dataclasses.replace(pose_mod.DEFAULT_LIMITS, iterations=16, max_residual_rad=0.002)
+IMAGE_PLANE_LIMITS = dataclasses.replace(pose_mod.DEFAULT_LIMITS, iterations=16)
 """Solver limits for planes from real/rendered ridges: 16 refinement iterations instead of 8 (the
 robust IRLS converges linearly, and ridge errors correlated along the curve — Steger's curvature
-shift, the PSF — need more steps to meet the convergence test than independent pixel noise), and
-a residual limit of 2 mrad (≈ 0.26 px at the r1 fisheye's 130 px/rad) instead of 20: ridge
-centres on a frame are good to ≈ 0.03 px (0.15–0.25 mrad measured on rendered channel frames), so
-a curve that misses one plane by ten times that is not one wall's ellipse — light spilling over a
-channel corner onto the next wall, or two curves merged — and must not become a confident plane
-(measured: every such plane in the rendered benchmark was 3–10° off)."""
+shift, the PSF — need more steps to meet the convergence test than independent pixel noise)."""
+RESIDUAL_FACTOR = 4.0
+"""A pose whose angular residual RMS exceeds this many times the ridge points' own predicted noise
+is not confident (:func:`residual_check`)."""
+MIN_RIDGE_SIGMA_PX = 0.02
+"""Floor (px) of the ridge noise the residual test assumes (a noise-free frame still has the
+detector's sub-pixel bias of ≈ 0.01–0.03 px)."""
 LABEL_MARGIN = 0.5
 """A curve whose best score is not below this fraction of its second best is ambiguous (outlier)."""
 
@@ -68,6 +69,8 @@ class RingDetections:
     counts: np.ndarray
     n_ridges: int
     n_outliers: int
+    sigma_px: float = float("nan")
+    """Median predicted 1-σ error (px) of the labelled ridge centres (features.RidgePoints.sigma)."""
 
 
 def _angle(a, b):
@@ -105,6 +108,7 @@ def detect(image, rig: Rig, *, sigma_px: float = 1.0, min_points: int = 30,
         return RingDetections(np.zeros((0, 2)), np.zeros((0, 3)), np.zeros(0, int), np.zeros(K, int), 0, 0)
     groups = features.group_curves(ridges, min_points=min_points)
     theta, mean = signatures(rig) if signature is None else signature
+    theta, mean = np.asarray(theta, float), np.asarray(mean, float)
     _, axis_c, _ = rig.in_camera()
     b_all, ok_all = _bearings(rig, ridges.uv)
     picked = [[] for _ in range(K)]
@@ -115,9 +119,9 @@ def detect(image, rig: Rig, *, sigma_px: float = 1.0, min_points: int = 30,
             outliers += len(g)
             continue
         b = b_all[g]
-        m = b.mean(axis=0)
-        score = [abs(float(np.median(_angle(b, axis_c[k]))) - theta[k]) + float(np.linalg.norm(m - mean[k]))
-                 for k in range(K)]
+        # all K projectors at once: median angle from each axis, distance of the mean bearing
+        ang = np.arccos(np.clip(b @ axis_c.T, -1.0, 1.0))  # (n, K)
+        score = np.abs(np.median(ang, axis=0) - theta) + np.linalg.norm(b.mean(axis=0) - mean, axis=1)
         order = np.argsort(score)
         k = int(order[0])
         ambiguous = K > 1 and score[k] >= LABEL_MARGIN * score[int(order[1])]
@@ -137,8 +141,26 @@ def detect(image, rig: Rig, *, sigma_px: float = 1.0, min_points: int = 30,
     if not idx:
         return RingDetections(np.zeros((0, 2)), np.zeros((0, 3)), np.zeros(0, int), np.zeros(K, int), len(ridges), outliers)
     idx, lab = np.concatenate(idx), np.concatenate(lab)
-    return RingDetections(uv=ridges.uv[idx], bearings=b_all[idx], label=lab,
+    return RingDetections(uv=ridges.uv[idx], bearings=b_all[idx], label=lab, sigma_px=float(np.median(ridges.sigma[idx])),
                           counts=np.bincount(lab, minlength=K), n_ridges=len(ridges), n_outliers=outliers)
+
+
+def residual_check(pose, det: RingDetections, rig: Rig, mask=None):
+    """The pose with ``reliable`` cleared (and the HIGH_RESIDUAL reason bit set) when its angular
+    residual RMS exceeds :data:`RESIDUAL_FACTOR` × the ridge points' predicted noise, converted to
+    an angle with the camera's focal length (σ_θ ≈ σ_px/f at the image centre; the fisheye's
+    radial scale changes it by < 10 % over the rings). This is the χ²-type test a fixed residual
+    limit cannot be: ridge centres of a sharp frame are good to ≈ 0.03 px, so light falling
+    partly on a tee opening, a bend, a pipe end or the next channel wall (not on the one surface
+    the solver fits) shows as a residual ten times that — measured: such poses were 2–10° off
+    while the solver's own 20 mrad limit (meant for σ = 0.5 px features) still passed them."""
+    from mauv.core.pytree import replace
+
+    sigma = max(det.sigma_px if np.isfinite(det.sigma_px) else MIN_RIDGE_SIGMA_PX, MIN_RIDGE_SIGMA_PX)
+    limit = RESIDUAL_FACTOR * sigma / float(rig.camera.fx)
+    if not float(pose.residual_rms_rad) > limit:
+        return pose
+    return replace(pose, reliable=np.asarray(False), reason=np.asarray(int(pose.reason) | pose_mod.HIGH_RESIDUAL))
 
 
 def _padded(det: RingDetections, n: int):
@@ -173,7 +195,7 @@ def _bearings(rig: Rig, uv):
 
 @lru_cache(maxsize=None)
 def _pipe_solver():
-    return jax.jit(pose_mod.pipe_pose)
+    return jax.jit(pose_mod.pipe_pose, static_argnames=("limits",))
 
 
 @lru_cache(maxsize=None)
@@ -182,15 +204,16 @@ def _plane_solver():
 
 
 def pipe_pose_from_image(image, rig: Rig, radius: float, *, axis0=None, sigma_px: float = 1.0,
-                         max_points: int = 200, signature=None):
+                         max_points: int = 200, signature=None, limits=pose_mod.DEFAULT_LIMITS):
     """(PipePose, RingDetections) of one frame in a round pipe of ``radius`` (m)."""
     det = detect(image, rig, sigma_px=sigma_px, max_points=max_points, signature=signature)
     b, lab, mask = _padded(det, max_points * len(rig.cones))
     apex_c, axis_c, beta = rig.in_camera()
     # NumPy arguments straight into the compiled solver (cheaper than one jnp.asarray per argument)
     args = (b, lab, mask, apex_c, axis_c, beta, np.float64(radius))
-    pose = _pipe_solver()(*args) if axis0 is None else _pipe_solver()(*args, np.asarray(axis0, float))
-    return jax.device_get(pose), det
+    axis0 = None if axis0 is None else np.asarray(axis0, float)
+    pose = _pipe_solver()(*args, axis0, limits=limits)
+    return residual_check(jax.device_get(pose), det, rig), det
 
 
 def plane_poses_from_image(image, rig: Rig, gravity_c, wall_kinds, *, sigma_px: float = 1.0,
@@ -203,12 +226,13 @@ def plane_poses_from_image(image, rig: Rig, gravity_c, wall_kinds, *, sigma_px: 
     out = []
     for k in range(len(rig.cones)):
         sel = det.label == k
-        sub = RingDetections(det.uv[sel], det.bearings[sel], det.label[sel], det.counts, det.n_ridges, det.n_outliers)
+        sub = RingDetections(det.uv[sel], det.bearings[sel], det.label[sel], det.counts, det.n_ridges, det.n_outliers,
+                             det.sigma_px)
         b, _, mask = _padded(sub, max_points)
         pose = _plane_solver()(jnp.asarray(b), jnp.asarray(mask), jnp.asarray(apex_c[k]), jnp.asarray(axis_c[k]),
                                jnp.asarray(beta[k]), jnp.asarray(gravity_c), wall_kind=wall_kinds[k], limits=limits)
         out.append(pose)
-    out = jax.device_get(out)
+    out = [residual_check(pl, det, rig) for pl in jax.device_get(out)]
     return out, det
 
 
