@@ -93,7 +93,6 @@ def rendered_pipe(rig, n: int = 40, seed: int = 0, max_offset: float = 0.012, ma
     import jax
     import jax.numpy as jnp
 
-    from mauv.core import quaternion as quat
     from mauv.perception import camera, pipeline, render
     from mauv.world.network import load_world
 

@@ -222,7 +222,7 @@ def _hull_axes(design: str) -> tuple[float, float]:
     return d.hull.semi_axis_a_mm * 1e-3, d.hull.semi_axis_b_mm * 1e-3
 
 
-def _visible_fraction(rig: Rig, k: int, points_b, ok) -> float:
+def _visible_fraction(rig: Rig, points_b, ok) -> float:
     pts_c = (np.asarray(points_b) - rig.t_bc) @ rig.R_bc
     _, vis = cam_mod.project_points(rig.camera, pts_c, in_image=True)
     return float(np.mean(np.asarray(ok) & np.asarray(vis)))
@@ -241,7 +241,7 @@ def rig_problems(rig: Rig, spec: RigFile | None = None) -> list[tuple[tuple, obj
     apex_c, axis_c, beta = rig.in_camera()
     for k, cone in enumerate(rig.cones):
         key = ("projector", k)
-        gens = np.asarray(synthetic_generators(cone, phi))
+        gens = np.asarray(_generators(cone, phi))
         exit_pts = np.asarray(cone.apex_b) + float(cone.exit_distance) * gens
         depth = float(np.max(render.spheroid_depth(exit_pts, a, b)))
         if depth > HULL_TOLERANCE:
@@ -264,7 +264,7 @@ def rig_problems(rig: Rig, spec: RigFile | None = None) -> list[tuple[tuple, obj
     return out
 
 
-def synthetic_generators(cone, phi):
+def _generators(cone, phi):
     """Unit generator directions (body frame) of a cone at azimuths phi."""
     from mauv.perception.rays import cone_generators
 
@@ -277,11 +277,11 @@ def _check_visibility(rig: Rig, cone):
     if rig.wall == "pipe" and rig.check_pipe_diameter is not None:
         R = 0.5 * rig.check_pipe_diameter
         pts, ok = synthetic.ring_on_cylinder(apex, axis, beta, np.zeros(3), np.array([1.0, 0.0, 0.0]), R, n)
-        return _visible_fraction(rig, 0, pts, ok), f"a centred {1e3 * rig.check_pipe_diameter:.0f} mm pipe"
+        return _visible_fraction(rig, pts, ok), f"a centred {1e3 * rig.check_pipe_diameter:.0f} mm pipe"
     if rig.wall == "channel" and rig.check_wall_distance is not None:
         lateral = axis - axis[0] * np.array([1.0, 0.0, 0.0])
         normal = lateral / np.linalg.norm(lateral) if np.linalg.norm(lateral) > 1e-9 else axis
         offset = float(normal @ rig.t_bc) + rig.check_wall_distance
         pts, ok = synthetic.ring_on_plane(apex, axis, beta, normal, offset, n)
-        return _visible_fraction(rig, 0, pts, ok), f"a wall {1e3 * rig.check_wall_distance:.0f} mm from the camera"
+        return _visible_fraction(rig, pts, ok), f"a wall {1e3 * rig.check_wall_distance:.0f} mm from the camera"
     return None, ""
