@@ -16,6 +16,10 @@ _COLOURS = [(255, 80, 80), (80, 200, 255), (120, 255, 120), (255, 200, 60), (220
 """Overlay colours (BGR) per projector."""
 
 
+class CameraOutOfWater(ValueError):
+    """The camera centre of the requested pose is not in the world's water."""
+
+
 def default_pose(network, along: float | None = None):
     """A pose on the first primitive's centerline, ``along`` m from its start (default: the middle,
     at most 1 m in), heading along it, level: ``(position (3,), attitude (4,))``."""
@@ -62,7 +66,7 @@ def read_frame(network, rig, p, q, seed: int = 0, capacity=None, bearings=None) 
     geom = network.geometry
     wq = query(geom, c)
     if float(wq.clearance) <= 0.0:
-        raise ValueError(f"the camera centre {np.round(c, 4).tolist()} (NED m) is not in the water of world "
+        raise CameraOutOfWater(f"the camera centre {np.round(c, 4).tolist()} (NED m) is not in the water of world "
                          f"{network.name!r}")
     cap = render.scene_capacity(geom, 0.6) if capacity is None else capacity
     scene = render.select_scene(geom, c, 0.6, cap)
@@ -145,7 +149,7 @@ def frames_along(network, rig, time_s, positions, attitudes, every_s: float, see
         i = min(i, len(time_s) - 1)
         try:
             image, det, summary = read_frame(network, rig, positions[i], attitudes[i], seed + k, cap, bearings)
-        except ValueError:
+        except CameraOutOfWater:
             continue
         ok_png, png = cv2.imencode(".png", overlay(image, det.uv, det.label))
         ok_raw, raw = cv2.imencode(".png", image)

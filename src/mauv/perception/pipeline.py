@@ -39,7 +39,7 @@ import numpy as np
 from mauv.perception import camera as cam_mod
 from mauv.perception import features, synthetic
 from mauv.perception import pose as pose_mod
-from mauv.perception.rig import Rig
+from mauv.perception.rig import Rig, nominal_light
 
 MAX_LABEL_SCORE = 0.6
 """A curve farther than this (signature score, ≈ rad) from every projector's light is an outlier."""
@@ -83,16 +83,8 @@ def signatures(rig: Rig) -> tuple[np.ndarray, np.ndarray]:
     apex_c, axis_c, beta = rig.in_camera()
     theta, mean = [], []
     for k, cone in enumerate(rig.cones):
-        apex_b, axis_b = np.asarray(cone.apex_b), np.asarray(cone.axis_b)
-        if rig.wall == "pipe":
-            pts, ok = synthetic.ring_on_cylinder(apex_b, axis_b, float(cone.half_angle), np.zeros(3),
-                                                 np.array([1.0, 0.0, 0.0]), 0.5 * rig.check_pipe_diameter, 360)
-        else:
-            lateral = axis_b - axis_b[0] * np.array([1.0, 0.0, 0.0])
-            normal = lateral / np.linalg.norm(lateral)
-            pts, ok = synthetic.ring_on_plane(apex_b, axis_b, float(cone.half_angle), normal,
-                                              float(normal @ rig.t_bc) + rig.check_wall_distance, 360)
-        pts = np.asarray(pts)[np.asarray(ok)]
+        pts, ok, _ = nominal_light(rig, cone)
+        pts = pts[ok]
         b = np.asarray(synthetic.bearings_from_points((pts - rig.t_bc) @ rig.R_bc))
         theta.append(float(np.median(_angle(b, axis_c[k]))))
         mean.append(b.mean(axis=0))

@@ -465,8 +465,9 @@ def _slab(lo_rel, hi_rel, d):
 def _quadratic(A, Bh, C):
     """Real roots ``(lo, hi, real)`` of A t² + 2 Bh t + C = 0 in the cancellation-free form
     q = −(Bh + sign(Bh)√(Bh² − AC)), t = q/A and C/q (Press et al., Numerical Recipes §5.6; the same
-    form as ``rays.solve_quadratic``, which casts to float64 — the kernel keeps the input dtype, and
-    its callers keep A away from 0). Non-real: (+∞, −∞, False)."""
+    form as ``rays.solve_quadratic``, leaner for the per-pixel kernel: half-B, no linear fallback
+    (its callers keep A away from 0), and the EMPTY interval (+∞, −∞) for non-real roots that the
+    union chain needs, where ``solve_quadratic`` returns (+∞, +∞)). Non-real: (+∞, −∞, False)."""
     disc = Bh * Bh - A * C
     real = disc >= 0.0
     q = -(Bh + jnp.where(Bh >= 0.0, 1.0, -1.0) * jnp.sqrt(jnp.where(real, disc, 0.0)))

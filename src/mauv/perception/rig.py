@@ -271,17 +271,27 @@ def _generators(cone, phi):
     return cone_generators(np.asarray(cone.apex_b), np.asarray(cone.axis_b), float(cone.half_angle), phi)
 
 
-def _check_visibility(rig: Rig, cone):
-    n = _CHECK_GENERATORS
+def nominal_light(rig: Rig, cone, n: int = _CHECK_GENERATORS):
+    """The cone's light curve at the rig's nominal pose (body frame): on a centred, aligned round
+    pipe of ``check_pipe_diameter`` (pipe rigs) or, for a channel rig, on the plane
+    ``check_wall_distance`` from the camera centre whose normal is the cone axis's direction away
+    from body x. Returns ``(points (n, 3), valid (n,), description)``; the load-time visibility
+    check and the pipeline's projector signatures both use it."""
     apex, axis, beta = np.asarray(cone.apex_b), np.asarray(cone.axis_b), float(cone.half_angle)
-    if rig.wall == "pipe" and rig.check_pipe_diameter is not None:
-        R = 0.5 * rig.check_pipe_diameter
-        pts, ok = synthetic.ring_on_cylinder(apex, axis, beta, np.zeros(3), np.array([1.0, 0.0, 0.0]), R, n)
-        return _visible_fraction(rig, pts, ok), f"a centred {1e3 * rig.check_pipe_diameter:.0f} mm pipe"
-    if rig.wall == "channel" and rig.check_wall_distance is not None:
-        lateral = axis - axis[0] * np.array([1.0, 0.0, 0.0])
-        normal = lateral / np.linalg.norm(lateral) if np.linalg.norm(lateral) > 1e-9 else axis
-        offset = float(normal @ rig.t_bc) + rig.check_wall_distance
-        pts, ok = synthetic.ring_on_plane(apex, axis, beta, normal, offset, n)
-        return _visible_fraction(rig, pts, ok), f"a wall {1e3 * rig.check_wall_distance:.0f} mm from the camera"
-    return None, ""
+    if rig.wall == "pipe":
+        pts, ok = synthetic.ring_on_cylinder(apex, axis, beta, np.zeros(3), np.array([1.0, 0.0, 0.0]),
+                                             0.5 * rig.check_pipe_diameter, n)
+        return np.asarray(pts), np.asarray(ok), f"a centred {1e3 * rig.check_pipe_diameter:.0f} mm pipe"
+    lateral = axis - axis[0] * np.array([1.0, 0.0, 0.0])
+    normal = lateral / np.linalg.norm(lateral) if np.linalg.norm(lateral) > 1e-9 else axis
+    offset = float(normal @ rig.t_bc) + rig.check_wall_distance
+    pts, ok = synthetic.ring_on_plane(apex, axis, beta, normal, offset, n)
+    return np.asarray(pts), np.asarray(ok), f"a wall {1e3 * rig.check_wall_distance:.0f} mm from the camera"
+
+
+def _check_visibility(rig: Rig, cone):
+    check = rig.check_pipe_diameter if rig.wall == "pipe" else rig.check_wall_distance
+    if check is None:  # reported as a missing key by rig_problems
+        return None, ""
+    pts, ok, what = nominal_light(rig, cone)
+    return _visible_fraction(rig, pts, ok), what
