@@ -1,0 +1,38 @@
+"""The rate feed-forward experiment of docs/mission.md (issue 5): the default lab mission (r1,
+segmented, seed 0) with the guidance's rate feed-forward off and on, for three attitude leads.
+
+Usage: .venv/bin/python benchmarks/rate_feedforward.py [variant ...]   (default: all four)
+Prints one JSON line per variant: radial RMS / max (mm), contacts, attitude RMS per axis (deg).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+
+from mauv.core.config import enable_compilation_cache
+from mauv.mission.metrics import acceptance
+from mauv.mission.runner import prepare_mission, run_mission
+
+VARIANTS = {
+    "off": {},
+    "ff_lead0.3": {"rate_feedforward": 1.0, "attitude_lead": 0.3},
+    "ff_lead0.1": {"rate_feedforward": 1.0, "attitude_lead": 0.1},
+    "ff_lead0": {"rate_feedforward": 1.0, "attitude_lead": 0.0},
+}
+
+
+def main(names: list[str]) -> None:
+    enable_compilation_cache()
+    for name in names or list(VARIANTS):
+        mission = prepare_mission("lab", "r1", guidance_options=VARIANTS[name])
+        t0 = time.perf_counter()
+        run = run_mission(mission, seed=0)
+        checks = acceptance(run.metrics)["checks"]
+        print(json.dumps({"variant": name, "options": VARIANTS[name], "wall_s": time.perf_counter() - t0,
+                          **{k: c["value"] for k, c in checks.items()}}, default=float), flush=True)
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
