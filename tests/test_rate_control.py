@@ -18,6 +18,7 @@ from mauv.control.config import GainsOverride, build_controller, load_config, lo
 from mauv.control.rate import compensate, pid_init, rate_init, rate_step, wrench_limits
 from mauv.control.rate import pid_step as _pid_step
 from mauv.control.rate import reference_step as _reference_step
+from mauv.core.pytree import replace
 from mauv.io.config import ConfigError
 from mauv.vehicle import battery, thrusters
 
@@ -33,13 +34,18 @@ def ctrl():
 def comp(ctrl):
     """compensate() at rest, compiled once for the module: (request, battery voltage) → (throttle, mix)."""
     tp = to_jax(ctrl.vehicle.thrusters)
-    return jax.jit(lambda r, v: compensate(tp, r, v, jnp.zeros(4)))
+    def run(r, v):
+        c = compensate(tp, r, v, jnp.zeros(4))
+        return c.throttle, c
+    return jax.jit(run)
 
 
 @pytest.fixture(scope="module")
 def step_responses(ctrl):
-    """Rate steps of 0.5 rad/s on each axis (batched), 1 s on the true plant."""
-    vp, rp = to_jax(ctrl.vehicle), to_jax(ctrl.rate)
+    """Rate steps of 0.5 rad/s on each axis (batched), 1 s on the true plant, of the LINEAR loop the
+    tuning designs: the rotors' reversal band (a deliberate nonlinearity, tested on its own below)
+    is off here."""
+    vp, rp = to_jax(ctrl.vehicle), to_jax(replace(ctrl.rate, reversal_band=np.asarray(0.0)))
 
     def one(sp):
         def control(s, m):
@@ -233,3 +239,61 @@ def test_bad_time_constant_is_a_config_error(tmp_path):
     with pytest.raises(ConfigError) as err:
         load_controller(path)
     assert "bad.toml: rate.time_constant_s[0]: got 0.02: must exceed the rotor time constant" in str(err.value)
+
+
+def test_reversal_hysteresis_reverses_once_per_real_crossing(ctrl):
+    """A pitch torque that crosses zero twice (a slow sine) plus request noise of the size measured in
+    SITL holds (σ ≈ 2 mN·m): without the band the throttles reverse on most noisy samples around each
+    crossing; with the shipped band each rotor reverses exactly as often as the NOISELESS allocation
+    changes sign (counted independently from the noiseless request through the pseudo-inverse)."""
+    from mauv.bench.control import REVERSAL_DEADBAND, reversal_times
+    from mauv.control.rate import reversal_hysteresis
+
+    tp = to_jax(ctrl.vehicle.thrusters)
+    band = float(ctrl.rate.reversal_band)
+    assert band > 0.0
+    t = np.arange(0.0, 4.0, 0.004)
+    clean = np.zeros((t.size, 4))
+    clean[:, 2] = 0.03 * np.sin(2 * np.pi * t / 4.0 + 0.3)              # pitch torque, two zero crossings
+    noisy = clean + np.random.default_rng(0).normal(0.0, [0.0, 0.0, 2e-3, 2e-3], clean.shape)
+
+    def run(requests, b):
+        def step(direction, r):
+            c = compensate(tp, r, 7.4, jnp.zeros(4), direction, b)
+            return c.direction, (c.throttle, c.thrust, c.achieved)
+        _, out = jax.lax.scan(step, jnp.zeros(4), jnp.asarray(requests))
+        return [np.asarray(o) for o in out]
+
+    a_pinv = np.linalg.pinv(np.asarray(mixer.axis_allocation(tp, np.zeros(4, bool))))
+    expected = [int(np.count_nonzero(np.diff(np.sign(col)) != 0)) for col in (clean @ a_pinv.T).T]
+    assert expected == [2, 2, 2, 2]
+    plain, _, plain_achieved = run(noisy, 0.0)
+    np.testing.assert_allclose(plain_achieved, noisy, atol=1e-12)
+    held, thrust, achieved = run(noisy, band)
+    n_plain = [len(x) for x in reversal_times(plain, t)]
+    n_held = [len(x) for x in reversal_times(held, t)]
+    assert n_held == expected
+    assert min(n_plain) > 5 * max(expected)
+    # a held rotor is commanded zero thrust (its throttle is the motor's dead-band voltage, inside
+    # the reversal counter's band), and the pitch torque then misses the request by at most the
+    # band on each of the four rotors times their moment arm
+    assert np.count_nonzero(thrust == 0.0) > 0
+    assert np.max(np.abs(held[thrust == 0.0])) < REVERSAL_DEADBAND
+    arm = np.max(np.linalg.norm(np.asarray(tp.position)[:, 1:], axis=1))
+    assert 0.0 < np.max(np.abs(achieved[:, 2] - noisy[:, 2])) <= 4 * band * arm
+
+
+def test_reversal_hysteresis_rules():
+    """Band 0 follows the sign; a latched rotor idles (0 thrust) inside the band and flips beyond it."""
+    from mauv.control.rate import reversal_hysteresis
+
+    d, t = reversal_hysteresis(jnp.zeros(3), jnp.array([0.2, -0.05, 0.0]), 0.1)
+    np.testing.assert_array_equal(d, [1.0, 0.0, 0.0])          # not started: only beyond the band
+    np.testing.assert_array_equal(t, [0.2, 0.0, 0.0])
+    d, t = reversal_hysteresis(jnp.array([1.0, 1.0, -1.0]), jnp.array([-0.09, -0.11, 0.05]), 0.1)
+    np.testing.assert_array_equal(d, [1.0, -1.0, -1.0])
+    np.testing.assert_allclose(t, [0.0, -0.11, 0.0])
+    x = jnp.array([0.3, -0.2, 1e-4])
+    d, t = reversal_hysteresis(jnp.array([-1.0, 1.0, -1.0]), x, 0.0)
+    np.testing.assert_array_equal(d, [1.0, -1.0, 1.0])
+    np.testing.assert_allclose(t, x)

@@ -277,7 +277,8 @@ def bench_control(
         return
     table = Table(title=f"SITL control, {design}, {suite}{' calibrated' if imu_calibrated else ''}, median of {seeds} seeds")
     columns = {"settle_s_worst": "settle 2° (s)", "overshoot_pct": "overshoot %", "attitude_rms_deg": "att. RMS °",
-               "energy_j": "energy J", "reversals_per_s": "reversals/s", "chatter_events_max": "chatter (max)"}
+               "energy_j": "energy J", "reversals_per_s": "reversals/s", "chatter_events_max": "chatter (max)",
+               "hold_reversals_max": "hold rev. (max)"}
     for col in ("controller", "scenario", *columns.values()):
         table.add_column(col, justify="right")
     for row in result["table"]:

@@ -18,7 +18,9 @@ or the end of the run):
 - *motor reversal* = the applied throttle of one motor goes from ≥ +ε to ≤ −ε or back, with
   ε = :data:`REVERSAL_DEADBAND` (a hysteresis band, so noise around zero is not counted); counted
   per motor in each window, and per second of window; *chatter* = two reversals of the same motor
-  less than :data:`CHATTER_WINDOW_S` apart (counted, per motor). A rest-to-rest turn at zero surge
+  less than :data:`CHATTER_WINDOW_S` apart (counted, per motor); *hold reversals* = reversals after
+  the window has settled (within 2°, to the window's end: the set-point is held, nothing needs a
+  motor to change direction — the jitter of thesis §9.1); A rest-to-rest turn at zero surge
   must brake each axis with differential thrust only, so every rotor that accelerated the turn
   reverses at least once: the literal "no sign reversals" criterion cannot hold and is reported
   as measured; chatter is the criterion that can;
@@ -140,7 +142,10 @@ def attitude_metrics(result, sched, changes, *, batch_index=None) -> dict:
         geodesic = geodesic_overshoot_pct(q_before, q_target, q[after])
         n_rev = [int(np.sum((r >= c) & (r < end))) for r in rev]
         chatter = [int(np.sum(np.diff(r[(r >= c) & (r < end)]) < CHATTER_WINDOW_S)) for r in rev]
+        held_from = c + (s if s is not None else float(end - c))
+        n_hold = [int(np.sum((r >= held_from) & (r < end))) for r in rev]
         windows.append({"start_s": float(c), "settle_s": s, "overshoot_pct": axes, "geodesic_overshoot_pct": geodesic, "reversals_per_motor": n_rev,
+                        "hold_reversals_per_motor": n_hold,
                         "reversals_per_s_per_motor": [n / float(end - c) for n in n_rev], "chatter_per_motor": chatter,
                         "target_deg": np.degrees(target).tolist(), "error_at_end_deg": float(e[inside][-1]),
                         "energy_j": float(np.sum(power[inside]) * dt),
@@ -160,6 +165,7 @@ def attitude_metrics(result, sched, changes, *, batch_index=None) -> dict:
         "reversals_per_motor": [int(sum(w["reversals_per_motor"][i] for w in windows)) for i in range(throttle.shape[-1])],
         "reversals_per_s": float(sum(len(r[r >= changes[0]]) for r in rev) / (t[-1] + dt - changes[0])),
         "chatter_events": int(sum(sum(w["chatter_per_motor"]) for w in windows)),
+        "hold_reversals": int(sum(sum(w["hold_reversals_per_motor"]) for w in windows)),
         "reversals_any_sign_change": int(sum(len(r) for r in reversal_times(throttle[t >= changes[0]], t[t >= changes[0]], 1e-12))),
         "windows": windows,
     }
@@ -237,9 +243,10 @@ def monte_carlo_batch(vp, suite, ctrl, n: int, *, controller="model_based", scen
         stable = (not failed) and m["settle_s"] is not None and m["final_error_deg"] < SETTLE_DEG
         runs.append({"stable": stable, "failed": failed, "factors": factors[b].tolist(),
                      **({k: m[k] for k in ("settle_s", "overshoot_pct", "attitude_rms_deg", "final_error_deg",
-                                            "energy_j", "reversals_per_s", "chatter_events")} if m else {})})
+                                            "energy_j", "reversals_per_s", "chatter_events", "hold_reversals")}
+                        if m else {})})
     keys_ = ("settle_s", "overshoot_pct", "attitude_rms_deg", "final_error_deg", "energy_j", "reversals_per_s",
-             "chatter_events")
+             "chatter_events", "hold_reversals")
     return {"controller": controller, "scenario": scenario, "runs": n, "duration_s": duration_s, "spread": spread,
             "stable_runs": int(sum(r["stable"] for r in runs)), "all_stable": all(r["stable"] for r in runs),
             "spread_of": {k: _spread([r.get(k) for r in runs]) for k in keys_},
@@ -257,6 +264,7 @@ def _summarise(per_seed: list[dict]) -> dict:
     settles = [r["settle_s"] for r in per_seed]
     out["settle_s_worst"] = None if any(s is None for s in settles) else float(max(settles))
     out["chatter_events_max"] = int(max(r["chatter_events"] for r in per_seed))
+    out["hold_reversals_max"] = int(max(r["hold_reversals"] for r in per_seed))
     out["reversals_per_motor_max"] = np.max([r["reversals_per_motor"] for r in per_seed], axis=0).tolist()
     return out
 

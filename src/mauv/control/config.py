@@ -68,6 +68,7 @@ class RateConfig(StrictModel):
     gate_on_setpoint: bool = True
     restoring_compensation: bool = True
     interpolate_setpoint: bool = True
+    reversal_band_n: float = Field(0.0, ge=0)
     gains_override: GainsOverride | None = None
 
 
@@ -225,7 +226,8 @@ def build_controller(cfg: ControllerConfig, vehicle: VehicleParams | None = None
         gate_on_setpoint=np.full(3, float(cfg.rate.gate_on_setpoint)), dt=np.asarray(dt_rate),
     )
     rate = RateParams(pid=rate_pid, model=vp, restoring_compensation=np.asarray(float(cfg.rate.restoring_compensation)),
-                      setpoint_hold=np.asarray(dt_att if cfg.rate.interpolate_setpoint else 0.0))
+                      setpoint_hold=np.asarray(dt_att if cfg.rate.interpolate_setpoint else 0.0),
+                      reversal_band=np.asarray(cfg.rate.reversal_band_n))
     surge_pid = PIDParams(
         kp=np.array([gs.kp]), ki=np.array([gs.ki]), kd=np.array([gs.kd]),
         ref_time_constant=np.array([cfg.surge.time_constant_s - tau_m]), lag_time_constant=np.array([tau_m]), inertia=np.array([surge_model.inertia]),
@@ -250,7 +252,7 @@ def build_controller(cfg: ControllerConfig, vehicle: VehicleParams | None = None
                                cfg.rate.derivative_cutoff_hz, source=f"{source}: model-based ")
     model_based = ModelBasedParams(model=vp, attitude=attitude, sliding_gain=ks, ref_time_constant=t_mb - tau_m,
                                    max_speed=np.asarray(cfg.surge.max_speed_m_s), dt=np.asarray(dt_rate),
-                                   law=cfg.attitude.law)
+                                   reversal_band=np.asarray(cfg.rate.reversal_band_n), law=cfg.attitude.law)
     # PX4 baseline with the same linear poles as the cascade: J s² + (J/T) s + J/(T T_att)
     d = np.array([models[a].damping for a in ("roll", "pitch", "yaw")])
     px4_kd = np.maximum(inertia / t_rate - d, 0.0)

@@ -81,7 +81,8 @@ def inverse_dynamics(vp: VehicleParams, nu_r, nu_r_dot_a, q):
 class ModelBasedParams:
     """``model`` (controller's vehicle model), ``attitude`` (Λ as gains, latch, max rates),
     ``sliding_gain`` K_s (4: N/(m/s), N·m/(rad/s)), ``ref_time_constant`` (4, s), ``max_speed`` (m/s),
-    ``dt`` (s); ``law`` 'segmented' or 'full' (static)."""
+    ``dt`` (s), ``reversal_band`` (N, :func:`mauv.control.rate.reversal_hysteresis`); ``law``
+    'segmented' or 'full' (static)."""
 
     model: VehicleParams
     attitude: att.AttitudeParams
@@ -89,6 +90,7 @@ class ModelBasedParams:
     ref_time_constant: Array
     max_speed: Array
     dt: Array
+    reversal_band: Array
     law: str = static_field(default="segmented")
 
 
@@ -97,10 +99,12 @@ class ModelBasedState:
     attitude: att.AttitudeState
     reference: Array
     started: Array
+    direction: Array
 
 
 def model_based_init(p: ModelBasedParams) -> ModelBasedState:
-    return ModelBasedState(attitude=att.attitude_init(), reference=jnp.zeros(4), started=jnp.asarray(0.0))
+    return ModelBasedState(attitude=att.attitude_init(), reference=jnp.zeros(4), started=jnp.asarray(0.0),
+                           direction=jnp.zeros(p.model.thrusters.spin.shape, dtype=float))
 
 
 def model_based_step(p: ModelBasedParams, s: ModelBasedState, attitude_setpoint, surge_setpoint, attitude, rates,
@@ -129,10 +133,10 @@ def model_based_step(p: ModelBasedParams, s: ModelBasedState, attitude_setpoint,
     v_a = advance_speeds(tp, velocity, rates)
     lower, upper = wrench_limits(tp, *thrust_limits(tp, v_batt, v_a))
     request = jnp.clip(jnp.where(jnp.isfinite(request), request, 0.0), lower, upper)
-    throttle, mix = compensate(tp, request, v_batt, v_a)
-    state = ModelBasedState(attitude=att_state, reference=r1, started=jnp.asarray(1.0))
+    mix = compensate(tp, request, v_batt, v_a, s.direction, p.reversal_band)
+    state = ModelBasedState(attitude=att_state, reference=r1, started=jnp.asarray(1.0), direction=mix.direction)
     outputs = {
-        "throttle": throttle,
+        "throttle": mix.throttle,
         "wrench_request": request,
         "wrench_achieved": mix.achieved,
         "velocity_reference": r0,

@@ -144,12 +144,14 @@ class ModelBasedController(Block):
 
 @pytree_dataclass
 class Px4Params:
-    """PX4 baseline gains K_p, K_d (3), per-axis torque clamp (3, N·m) and the vehicle model for compensation."""
+    """PX4 baseline gains K_p, K_d (3), per-axis torque clamp (3, N·m), the vehicle model for compensation
+    and the same rotor reversal band as the cascade (N)."""
 
     kp: Array
     kd: Array
     torque_max: Array
     model: Any
+    reversal_band: Array
 
 
 @dataclass(frozen=True)
@@ -161,7 +163,7 @@ class Px4AttitudeController(Block):
                                          "battery_voltage")
 
     def init(self, params, key):
-        return jnp.zeros(())
+        return jnp.zeros(params.model.thrusters.spin.shape, dtype=float)   # the rotors' latched spin directions
 
     def step(self, params, state, inputs, t):
         inputs = _shaped(inputs)
@@ -177,8 +179,8 @@ class Px4AttitudeController(Block):
         surge = jnp.clip(jnp.where(jnp.isfinite(inputs["thrust_setpoint"]), inputs["thrust_setpoint"], 0.0),
                          lower[0], upper[0])
         request = jnp.clip(jnp.concatenate([jnp.reshape(surge, (1,)), tau]), lower, upper)
-        throttle, mix = compensate(tp, request, v_batt, v_a)
-        return state, {"throttle": throttle, "wrench_request": request, "wrench_achieved": mix.achieved,
+        mix = compensate(tp, request, v_batt, v_a, state, params.reversal_band)
+        return mix.direction, {"throttle": mix.throttle, "wrench_request": request, "wrench_achieved": mix.achieved,
                        "torque_limit_low": lower[1:], "torque_limit_high": upper[1:],
                        "pitch_yaw_scale": mix.pitch_yaw_scale, "rate_reference": jnp.zeros(3)}
 
@@ -343,7 +345,8 @@ def controller_system(ctrl: ControllerSet, mode: str, law: str | None = None, so
         conn["surge.surge_setpoint"] = "setpoint.surge_setpoint"
         if mode == "px4":
             blocks.append(Px4AttitudeController("rate", rate_hz=rate_hz))
-            params["rate"] = Px4Params(kp=ctrl.px4_kp, kd=ctrl.px4_kd, torque_max=ctrl.px4_torque_max, model=ctrl.vehicle)
+            params["rate"] = Px4Params(kp=ctrl.px4_kp, kd=ctrl.px4_kd, torque_max=ctrl.px4_torque_max, model=ctrl.vehicle,
+                                       reversal_band=ctrl.rate.reversal_band)
             wire("rate", ("attitude", "rates", "velocity", "battery_voltage"))
             conn["rate.attitude_setpoint"] = "setpoint.attitude_setpoint"
             conn["rate.thrust_setpoint"] = "surge.thrust_setpoint"

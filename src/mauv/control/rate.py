@@ -31,7 +31,9 @@ Thruster compensation (:func:`compensate`, Algorithm 4 as corrected in ERRATA): 
 [X, K, M, N] go through the priority mixer (:func:`mauv.control.mixer.priority_mix`), which
 returns per-thruster thrusts T_i — their reaction torques Q_i = κT_i supply the roll torque, so
 the "thrust per thruster" and "torque per thruster" lines of Algorithm 4 are one number per rotor.
-Each T_i is then mapped thrust → rotor speed → motor voltage → throttle = V/V_battery with the
+A spin-direction hysteresis (:func:`reversal_hysteresis`, not in the thesis) holds a rotor at zero
+instead of reversing it for a request inside ``reversal_band`` the other way. Each T_i is then
+mapped thrust → rotor speed → motor voltage → throttle = V/V_battery with the
 inverse thruster model (:func:`mauv.vehicle.thrusters.throttle_for_thrust`) at the present advance
 speed and the *measured* battery voltage. The thesis superimposes per-axis voltages
 (V_thrust ± V_roll ± V_pitch ± V_yaw); thrust is not linear in voltage, so mauv superimposes in
@@ -44,7 +46,7 @@ from typing import Any
 
 import jax.numpy as jnp
 
-from mauv.control.mixer import MixResult, axis_allocation, priority_mix, thrust_limits
+from mauv.control.mixer import axis_allocation, priority_mix, thrust_limits
 from mauv.core import quaternion as quat
 from mauv.core.pytree import pytree_dataclass
 from mauv.vehicle import thrusters
@@ -179,19 +181,62 @@ def advance_speeds(tp: ThrusterParams, velocity, rates):
     return thrusters.axial_inflow(b_hat, jnp.concatenate([velocity, rates]))
 
 
-def compensate(tp: ThrusterParams, request, battery_voltage, v_a) -> tuple[Array, MixResult]:
-    """Algorithm 4 (corrected): [X, K, M, N] → priority mix → per-rotor thrust → ω → V → throttle.
+@pytree_dataclass
+class Compensation:
+    """Result of :func:`compensate`: ``throttle`` (n, [−1, 1]), the applied per-rotor ``thrust`` (n, N)
+    and the wrench it produces in steady state, ``achieved`` [X, K, M, N]; ``mixed`` the priority
+    mixer's wrench before the reversal hysteresis held any rotor (what the thrusters *could* do:
+    the rate loop's saturation test reads it), ``pitch_yaw_scale`` λ* and the latched spin
+    ``direction`` (n: +1 forward, −1 reverse, 0 not yet started) to carry to the next update."""
 
-    Never returns NaN or throttles outside [−1, 1]: a non-finite request is treated as zero and a
-    dead battery (V ≤ 0) gives zero thrust limits, hence zero throttles.
+    throttle: Array
+    thrust: Array
+    achieved: Array
+    mixed: Array
+    pitch_yaw_scale: Array
+    direction: Array
+
+
+def reversal_hysteresis(direction, thrust, band):
+    """Spin-direction hysteresis of each rotor → (direction, applied thrust) (n each).
+
+    A rotor keeps its latched direction d until the mixer asks for more than ``band`` (N) of thrust
+    the other way (d·T < −band), or, not yet started (d = 0), for more than ``band`` either way;
+    while a request in the other direction is inside the band the rotor is commanded zero thrust
+    instead of reversing. Noise in the torque request around a rotor's zero crossing (the thrust →
+    speed map is a square root there, so a few mN·m of noise are ±0.1 of throttle) then no longer
+    reverses the motor on every sample — the motor-command jitter of thesis §9.1 ("rapid reversal
+    of motor commands, inducing jitter, energy loss ... and degrading the high speed motor
+    bearings") — and a real braking reversal happens once. The cost is a wrench error of at most
+    ``band`` per rotor while a rotor is held, which the feedback removes; ``band`` = 0 is the plain
+    allocation (every sign change passes).
+    """
+    flip = jnp.where(direction == 0, jnp.abs(thrust) > band, direction * thrust < -band)
+    direction = jnp.where(flip, jnp.sign(thrust), direction)
+    return direction, jnp.where(direction * thrust > 0.0, thrust, 0.0)
+
+
+def compensate(tp: ThrusterParams, request, battery_voltage, v_a, direction=None, reversal_band=0.0) -> Compensation:
+    """Algorithm 4 (corrected): [X, K, M, N] → priority mix → reversal hysteresis → per-rotor thrust
+    → ω → V → throttle.
+
+    ``direction``: the latched spin directions of the previous update (:func:`reversal_hysteresis`;
+    None: none latched); ``reversal_band`` (N). Never returns NaN or throttles outside [−1, 1]: a
+    non-finite request is treated as zero and a dead battery (V ≤ 0) gives zero thrust limits,
+    hence zero throttles.
     """
     request = jnp.where(jnp.isfinite(request), request, 0.0)
     v_batt = jnp.where(jnp.isfinite(battery_voltage), battery_voltage, 0.0)
     t_min, t_max = thrust_limits(tp, v_batt, v_a)
     mix = priority_mix(tp, request, t_min, t_max)
-    throttle = thrusters.throttle_for_thrust(tp, mix.thrust, v_a, _safe_voltage(v_batt))
+    if direction is None:
+        direction = jnp.zeros_like(mix.thrust)
+    direction, thrust = reversal_hysteresis(direction, mix.thrust, reversal_band)
+    throttle = thrusters.throttle_for_thrust(tp, thrust, v_a, _safe_voltage(v_batt))
     throttle = jnp.where((v_batt > 0.0) & jnp.isfinite(throttle), throttle, 0.0)
-    return jnp.clip(throttle, -1.0, 1.0), mix
+    achieved = axis_allocation(tp, thrust < 0.0) @ thrust
+    return Compensation(throttle=jnp.clip(throttle, -1.0, 1.0), thrust=thrust, achieved=achieved, mixed=mix.achieved,
+                        pitch_yaw_scale=mix.pitch_yaw_scale, direction=direction)
 
 
 # ------------------------------------------------------------------ the rate controller
@@ -205,22 +250,26 @@ class RateParams:
     may differ from the simulated plant). ``restoring_compensation`` 1.0 adds g(q) to the
     feed-forward (needs the attitude estimate), 0.0 leaves the restoring moment to the integrator.
     ``setpoint_hold`` (s): period of the rate set-point's producer, for :func:`interpolate_setpoint`.
+    ``reversal_band`` (N): the rotors' spin-direction hysteresis (:func:`reversal_hysteresis`).
     """
 
     pid: PIDParams
     model: VehicleParams
     restoring_compensation: Array
     setpoint_hold: Array
+    reversal_band: Array
 
 
 @pytree_dataclass
 class RateState:
-    """PID state plus the set-point interpolation: ramp from ``sp_from`` to ``sp_to``, ``phase`` ∈ [0, 1]."""
+    """PID state, the set-point interpolation (ramp from ``sp_from`` to ``sp_to``, ``phase`` ∈ [0, 1])
+    and the rotors' latched spin ``direction`` (n)."""
 
     pid: PIDState
     sp_from: Array
     sp_to: Array
     phase: Array
+    direction: Array
 
 
 def interpolate_setpoint(s: RateState, setpoint, dt, hold):
@@ -238,7 +287,7 @@ def interpolate_setpoint(s: RateState, setpoint, dt, hold):
     phase = jnp.where(new, 0.0, s.phase)
     phase = jnp.where(hold > 0, jnp.minimum(phase + dt / jnp.where(hold > 0, hold, 1.0), 1.0), 1.0)
     used = sp_from + phase * (setpoint - sp_from)
-    return RateState(pid=s.pid, sp_from=sp_from, sp_to=setpoint, phase=phase), used
+    return RateState(pid=s.pid, sp_from=sp_from, sp_to=setpoint, phase=phase, direction=s.direction), used
 
 
 def rate_feedforward(vp: VehicleParams, ref_rates, ref_rates_dot, surge_speed, attitude, restoring, rates=None):
@@ -259,7 +308,8 @@ def rate_feedforward(vp: VehicleParams, ref_rates, ref_rates_dot, surge_speed, a
 
 def rate_init(p: RateParams) -> RateState:
     z = jnp.zeros(3)
-    return RateState(pid=pid_init(p.pid), sp_from=z, sp_to=z, phase=jnp.asarray(1.0))
+    return RateState(pid=pid_init(p.pid), sp_from=z, sp_to=z, phase=jnp.asarray(1.0),
+                     direction=jnp.zeros(p.model.thrusters.spin.shape, dtype=float))
 
 
 def rate_step(p: RateParams, rs: RateState, rate_setpoint, thrust_setpoint, rates, velocity, attitude, battery_voltage):
@@ -286,16 +336,17 @@ def rate_step(p: RateParams, rs: RateState, rate_setpoint, thrust_setpoint, rate
     state, torque, _ = pid_step(p.pid, s, rate_setpoint, refs, rates, ff, lower[1:], upper[1:], s.saturated)
     surge = jnp.clip(jnp.where(jnp.isfinite(thrust_setpoint), thrust_setpoint, 0.0), lower[0], upper[0])
     request = jnp.concatenate([jnp.reshape(surge, (1,)), torque])
-    throttle, mix = compensate(tp, request, v_batt, v_a)
+    mix = compensate(tp, request, v_batt, v_a, rs.direction, p.reversal_band)
     scale = jnp.maximum(jnp.abs(upper[1:]), 1e-9)
-    mixer_sat = jnp.abs(mix.achieved[1:] - request[1:]) > 1e-6 * scale
+    # saturation = the thrusters could not do it (the mixer), not a rotor held by the hysteresis
+    mixer_sat = jnp.abs(mix.mixed[1:] - request[1:]) > 1e-6 * scale
     state = PIDState(reference=state.reference, model_output=state.model_output, integral=state.integral, derivative=state.derivative,
                      previous_error=state.previous_error,
                      saturated=jnp.maximum(state.saturated, mixer_sat.astype(state.saturated.dtype)),
                      started=state.started)
-    state = RateState(pid=state, sp_from=rs.sp_from, sp_to=rs.sp_to, phase=rs.phase)
+    state = RateState(pid=state, sp_from=rs.sp_from, sp_to=rs.sp_to, phase=rs.phase, direction=mix.direction)
     outputs = {
-        "throttle": throttle,
+        "throttle": mix.throttle,
         "wrench_request": request,
         "wrench_achieved": mix.achieved,
         "torque_limit_low": lower[1:],
