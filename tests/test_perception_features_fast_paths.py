@@ -2,9 +2,9 @@
 
 Oracles: ``np.sort`` for the median with a guessed value; for the reused per-thread buffers, the
 same detector run on a fresh thread (fresh buffers) and on interleaved images of other shapes;
-for the candidate pre-selection and the CSR link graph, a brute-force evaluation of Steger's
-acceptance test at every interior pixel, and plain-Python connected components (BFS) of the
-8-neighbour direction-gated link graph.
+for the candidate pre-selection and the link graph's components, a brute-force evaluation of
+Steger's acceptance test at every interior pixel, and plain-Python connected components (BFS) of
+the 8-neighbour direction-gated link graph and of random graphs.
 """
 
 from __future__ import annotations
@@ -142,3 +142,45 @@ def test_fragments_equal_bfs_components():
     assert len(got) == len(truth) > 2
     for a, b in zip(got, truth):
         np.testing.assert_array_equal(a, b)
+
+
+def _bfs_labels(n, ei, ej):
+    """Smallest node index of each node's component, by breadth-first search (the oracle)."""
+    adj = [[] for _ in range(n)]
+    for a, b in zip(ei.tolist(), ej.tolist()):
+        adj[a].append(b)
+        adj[b].append(a)
+    lab = -np.ones(n, int)
+    for s in range(n):
+        if lab[s] >= 0:
+            continue
+        lab[s] = s
+        q = deque([s])
+        while q:
+            for j in adj[q.popleft()]:
+                if lab[j] < 0:
+                    lab[j] = s
+                    q.append(j)
+    return lab
+
+
+@pytest.mark.parametrize("case", ["random", "zigzag_path", "star", "empty"])
+def test_components_equal_bfs(case):
+    """Hooking + pointer jumping against BFS: random sparse graphs, a long path whose node
+    numbers zig-zag (many local minima: the worst case for the hooking rounds), a star, no edges."""
+    rng = np.random.default_rng(7)
+    if case == "random":
+        n = 3000
+        ei, ej = rng.integers(0, n, 2500), rng.integers(0, n, 2500)
+    elif case == "zigzag_path":
+        n = 4096
+        perm = np.argsort(np.sin(np.arange(n) * 1.7) + 1e-9 * np.arange(n))  # scrambled node order
+        ei, ej = perm[:-1], perm[1:]
+    elif case == "star":
+        n = 500
+        ei, ej = np.full(n - 1, 250), np.delete(np.arange(n), 250)
+    else:
+        n = 50
+        ei = ej = np.zeros(0, np.int64)
+    got = F._components(n, ei.astype(np.int64), ej.astype(np.int64))
+    np.testing.assert_array_equal(got, _bfs_labels(n, ei, ej))

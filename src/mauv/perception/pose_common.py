@@ -263,6 +263,7 @@ def levenberg_marquardt(
     penalty: float = 0.1,
     tukey_c: float = 4.685,
     step_sigma_tol: float = 0.05,
+    relinearise: bool = False,
 ) -> LMResult:
     """Robust Levenberg–Marquardt with a fixed iteration count (jit/vmap friendly).
 
@@ -277,6 +278,11 @@ def levenberg_marquardt(
     iteration error left is negligible against the noise — the biweight IRLS converges only
     linearly) or, divided by ``step_scale``, below ``step_tol``. ``info`` is JᵀWJ with the final
     weights.
+
+    ``relinearise``: evaluate each trial point with ``linearise`` instead of ``residual_fn`` and
+    carry its Jacobian into the next iteration when the step is kept — the same iterates (when
+    ``linearise``'s residuals and mask are ``residual_fn``'s), one residual evaluation fewer per
+    iteration where steps are mostly accepted (the pipe solver: ≈ 20 % of its time, measured).
     """
     zero = jnp.zeros((n_params,))
     switch = iterations // 2
@@ -289,14 +295,16 @@ def levenberg_marquardt(
         redescend = i >= switch
         # the scale follows the residuals while Huber converges, then stays fixed (an MM-estimate:
         # with a fixed scale the biweight IRLS settles quickly)
-        sigma = jnp.where(i > switch, sigma_kept, robust_scale(r, m, sigma_floor))
+        # (a cond, not a where: the frozen iterations skip the median)
+        sigma = jax.lax.cond(i > switch, lambda: jnp.asarray(sigma_kept, r.dtype),
+                             lambda: robust_scale(r, m, sigma_floor))
         tau = jnp.where(redescend, tukey_c, huber_k) * sigma
         w = jnp.where(redescend, tukey_weights(r, m, tau), huber_weights(r, m, tau))
         return w, tau, redescend, sigma
 
-    def body(i, carry):
-        theta, lam, _, sigma_kept = carry
-        r, J, m = lin(theta)
+    def iterate(i, theta, lam, sigma_kept, r, J, m):
+        """One damped step from ``theta`` (linearised as r, J, m): ``(trial point, τ, redescend,
+        scale, cost at theta, step size over its tolerance)`` — the caller keeps the trial or not."""
         w, tau, redescend, sigma_kept = weights(r, m, i, sigma_kept)
         H = J.T @ (w[:, None] * J)
         g = J.T @ (w * r)
@@ -304,21 +312,43 @@ def levenberg_marquardt(
         delta = -jnp.linalg.solve(A, g)
         delta = jnp.where(jnp.all(jnp.isfinite(delta)), delta, zero)
         theta_new = retract(theta, delta)
-        r_new, m_new = residual_fn(theta_new)
         cost_old = robust_cost(r, m, tau, penalty, redescend)
-        cost_new = robust_cost(jnp.where(m_new, r_new, 0.0), m_new, tau, penalty, redescend)
-        better = jnp.isfinite(cost_new) & (cost_new <= cost_old)
-        theta = jax.tree_util.tree_map(lambda a, b: jnp.where(better, a, b), theta_new, theta)
-        lam = jnp.where(better, jnp.maximum(lam / 3.0, 1e-9), jnp.minimum(lam * 4.0, 1e6))
         rel = jnp.linalg.norm(delta / step_scale)
         mahal = jnp.sqrt(jnp.maximum(delta @ H @ delta, 0.0)) / sigma_kept
         step = jnp.minimum(rel / step_tol, mahal / step_sigma_tol)  # < 1: converged
-        return theta, lam, step, sigma_kept
+        return theta_new, tau, redescend, sigma_kept, cost_old, step
 
-    theta, _, step, sigma_kept = jax.lax.fori_loop(
-        0, iterations, body, (theta0, jnp.asarray(1e-3), jnp.asarray(jnp.inf), jnp.asarray(sigma_floor))
-    )
-    r, J, m = lin(theta)
+    def accept(cost_new, cost_old, lam):
+        better = jnp.isfinite(cost_new) & (cost_new <= cost_old)
+        return better, jnp.where(better, jnp.maximum(lam / 3.0, 1e-9), jnp.minimum(lam * 4.0, 1e6))
+
+    def keep(better, new, old):
+        return jax.tree_util.tree_map(lambda a, b: jnp.where(better, a, b), new, old)
+
+    def body(i, carry):
+        theta, lam, _, sigma_kept = carry
+        r, J, m = lin(theta)
+        theta_new, tau, redescend, sigma_kept, cost_old, step = iterate(i, theta, lam, sigma_kept, r, J, m)
+        r_new, m_new = residual_fn(theta_new)
+        cost_new = robust_cost(jnp.where(m_new, r_new, 0.0), m_new, tau, penalty, redescend)
+        better, lam = accept(cost_new, cost_old, lam)
+        return keep(better, theta_new, theta), lam, step, sigma_kept
+
+    def body_relinearised(i, carry):
+        theta, lam, _, sigma_kept, lin_theta = carry
+        theta_new, tau, redescend, sigma_kept, cost_old, step = iterate(i, theta, lam, sigma_kept, *lin_theta)
+        lin_new = lin(theta_new)
+        cost_new = robust_cost(lin_new[0], lin_new[2], tau, penalty, redescend)
+        better, lam = accept(cost_new, cost_old, lam)
+        return keep(better, theta_new, theta), lam, step, sigma_kept, keep(better, lin_new, lin_theta)
+
+    start = (theta0, jnp.asarray(1e-3), jnp.asarray(jnp.inf), jnp.asarray(sigma_floor))
+    if relinearise:
+        theta, _, step, sigma_kept, (r, J, m) = jax.lax.fori_loop(0, iterations, body_relinearised,
+                                                                  start + (lin(theta0),))
+    else:
+        theta, _, step, sigma_kept = jax.lax.fori_loop(0, iterations, body, start)
+        r, J, m = lin(theta)
     w, _, _, sigma = weights(r, m, iterations, sigma_kept)
     H = J.T @ (w[:, None] * J)
     return LMResult(

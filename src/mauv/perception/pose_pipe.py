@@ -196,6 +196,7 @@ def pipe_pose(
     lm = pc.levenberg_marquardt(
         linearise, lambda th: _residual(th, b, m, v_i, a_i, beta_i, radius), _retract, (a0, c0), 4, limits.iterations, limits.huber_k,
         limits.sigma_floor_rad, limits.step_tol, step_sigma_tol=limits.step_sigma_tol, step_scale=jnp.array([1.0, 1.0, radius, radius]),
+        relinearise=True,  # _linearise's residuals and mask are _residual's
     )
     axis, centre = lm.theta
     flip = jnp.where(axis @ mean_axis < 0.0, -1.0, 1.0)
