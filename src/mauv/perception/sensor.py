@@ -288,41 +288,61 @@ def _straight(geometry, point):
             rows.r0[i])
 
 
+def ring_points(camera, apex_c, axis_c, half_angle, geometry, n_pts: int, p_true, q_true):
+    """The exact ridge points of one frame seen from the TRUE pose (steps 1–2 of the module
+    docstring, before the pixel noise): a reusable ring synthesis for any rig.
+
+    ``camera`` (:class:`~mauv.perception.camera.Camera` with its mount: gives the camera pose and
+    decides visibility — field of view and image); ``apex_c`` (K, 3) m, ``axis_c`` (K, 3) unit,
+    ``half_angle`` (K,) rad: the cones in the CAMERA frame; ``geometry`` the world's
+    :class:`~mauv.world.geometry.WorldGeometry`; ``n_pts`` (static) generators per ring at equal
+    azimuths; ``p_true`` (3, NED m) body origin, ``q_true`` (4, body→NED). Pure JAX.
+
+    Returns ``(bearings (K·n, 3) exact unit camera-frame bearings, ring (K·n,) int, mask (K·n,),
+    reason (int32: NOT_STRAIGHT | OUT_OF_WATER or 0), radius r₀ of the local pipe)``. Masked-out
+    entries carry a finite dummy bearing (the optical axis).
+    """
+    R_wc, c = cam_mod.camera_pose_world(camera, p_true, q_true)
+    straight, wet, o, e1, length, r0 = _straight(geometry, c)
+    centre_c = R_wc.T @ (o - c)
+    pipe_c = R_wc.T @ e1
+    n = n_pts
+    K = jnp.shape(half_angle)[0]
+
+    def ring(apex, axis, beta):
+        return synthetic.ring_on_cylinder(apex, axis, beta, centre_c, pipe_c, r0, n)
+
+    pts, ok = jax.vmap(ring)(jnp.asarray(apex_c), jnp.asarray(axis_c), jnp.asarray(half_angle))
+    pts, ok = pts.reshape(K * n, 3), ok.reshape(K * n)
+    pts = jnp.where(ok[:, None], pts, jnp.array([0.0, 0.0, 1.0]))
+    s = (pts - centre_c) @ pipe_c
+    world = c + pts @ R_wc.T
+    on_wall = geo.clearance(_jax_geometry(geometry), world) <= WALL_TOL_M
+    b = synthetic.bearings_from_points(pts)
+    vis, _ = pose_study.visible(b, camera)
+    mask = ok & (s >= 0.0) & (s <= length) & on_wall & vis & straight & wet
+    b = jnp.where(mask[:, None], b, jnp.array([0.0, 0.0, 1.0]))
+    ring_id = jnp.repeat(jnp.arange(K, dtype=jnp.int32), n)
+    reason = jnp.where(straight, 0, NOT_STRAIGHT) | jnp.where(wet, 0, OUT_OF_WATER)
+    return b, ring_id, mask, reason.astype(jnp.int32), r0
+
+
 def synthesise_rings(params: StructuredLightParams, p_true, q_true, key):
-    """The ridge points of one frame from the TRUE pose (steps 1–2 of the module docstring).
+    """The ridge points of one frame from the TRUE pose (steps 1–2 of the module docstring):
+    :func:`ring_points` plus N(0, σ_px²) pixel noise (project → perturb → unproject).
 
     Returns ``(bearings (K·n, 3) noisy unit camera-frame bearings, ring (K·n,) int, mask (K·n,),
     reason (int32: NOT_STRAIGHT | OUT_OF_WATER or 0), radius r₀)``. Masked-out entries carry a
     finite dummy bearing (the optical axis).
     """
     cam = params.camera
-    R_wc, c = cam_mod.camera_pose_world(cam, p_true, q_true)
-    straight, wet, o, e1, length, r0 = _straight(params.geometry, c)
-    centre_c = R_wc.T @ (o - c)
-    pipe_c = R_wc.T @ e1
-    n = params.n_pts
-    K = params.half_angle.shape[0]
-
-    def ring(apex, axis, beta):
-        return synthetic.ring_on_cylinder(apex, axis, beta, centre_c, pipe_c, r0, n)
-
-    pts, ok = jax.vmap(ring)(jnp.asarray(params.apex_c), jnp.asarray(params.axis_c), jnp.asarray(params.half_angle))
-    pts, ok = pts.reshape(K * n, 3), ok.reshape(K * n)
-    pts = jnp.where(ok[:, None], pts, jnp.array([0.0, 0.0, 1.0]))
-    s = (pts - centre_c) @ pipe_c
-    world = c + pts @ R_wc.T
-    on_wall = geo.clearance(_jax_geometry(params.geometry), world) <= WALL_TOL_M
-    b = synthetic.bearings_from_points(pts)
-    vis, _ = pose_study.visible(b, cam)
-    mask = ok & (s >= 0.0) & (s <= length) & on_wall & vis & straight & wet
-    b = jnp.where(mask[:, None], b, jnp.array([0.0, 0.0, 1.0]))
+    b, ring_id, mask, reason, r0 = ring_points(cam, params.apex_c, params.axis_c, params.half_angle,
+                                               params.geometry, params.n_pts, p_true, q_true)
     bn = pose_study.pixel_noise(key, b, cam, params.sigma_px)
     good = jnp.all(jnp.isfinite(bn), axis=-1)
     mask = mask & good
     bn = jnp.where(mask[:, None], bn, jnp.array([0.0, 0.0, 1.0]))
-    ring_id = jnp.repeat(jnp.arange(K, dtype=jnp.int32), n)
-    reason = jnp.where(straight, 0, NOT_STRAIGHT) | jnp.where(wet, 0, OUT_OF_WATER)
-    return bn, ring_id, mask, reason.astype(jnp.int32), r0
+    return bn, ring_id, mask, reason, r0
 
 
 def measure(params: StructuredLightParams, p_true, q_true, p_est, q_est, axis0, key, started):
