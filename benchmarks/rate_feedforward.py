@@ -1,7 +1,8 @@
 """The rate feed-forward experiment of docs/mission.md (issue 5): the default lab mission (r1,
-segmented, seed 0) with the guidance's rate feed-forward off and on, for three attitude leads.
+segmented, seed 0) with the guidance's rate feed-forward off and on, for three attitude leads, and
+shorter attitude leads without the feed-forward.
 
-Usage: .venv/bin/python benchmarks/rate_feedforward.py [variant ...]   (default: all four)
+Usage: .venv/bin/python benchmarks/rate_feedforward.py [variant ...]   (default: all)
 Prints one JSON line per variant: radial RMS / max (mm), contacts, attitude RMS per axis (deg).
 """
 
@@ -20,6 +21,13 @@ VARIANTS = {
     "ff_lead0.3": {"rate_feedforward": 1.0, "attitude_lead": 0.3},
     "ff_lead0.1": {"rate_feedforward": 1.0, "attitude_lead": 0.1},
     "ff_lead0": {"rate_feedforward": 1.0, "attitude_lead": 0.0},
+    # the attitude lead alone (the mission default is 0.3 s): in the lab's bends the hull was
+    # measured to lead the pipe tangent by 2–4° (benchmarks/bend_contacts.py), so shorter and
+    # longer leads are tried
+    "lead0.15": {"attitude_lead": 0.15},
+    "lead0": {"attitude_lead": 0.0},
+    "lead0.45": {"attitude_lead": 0.45},
+    "lead0.6": {"attitude_lead": 0.6},
 }
 
 
