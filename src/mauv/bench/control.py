@@ -20,7 +20,7 @@ or the end of the run):
   per motor in each window, and per second of window; *chatter* = two reversals of the same motor
   less than :data:`CHATTER_WINDOW_S` apart (counted, per motor); *hold reversals* = reversals after
   the window has settled (within 2°, to the window's end: the set-point is held, nothing needs a
-  motor to change direction — the jitter of thesis §9.1); A rest-to-rest turn at zero surge
+  motor to change direction — the jitter of thesis §9.1). A rest-to-rest turn at zero surge
   must brake each axis with differential thrust only, so every rotor that accelerated the turn
   reverses at least once: the literal "no sign reversals" criterion cannot hold and is reported
   as measured; chatter is the criterion that can;
