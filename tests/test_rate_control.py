@@ -241,6 +241,16 @@ def test_bad_time_constant_is_a_config_error(tmp_path):
     assert "bad.toml: rate.time_constant_s[0]: got 0.02: must exceed the rotor time constant" in str(err.value)
 
 
+def test_negative_reversal_band_is_a_config_error(tmp_path):
+    body = open(load_config("r1")[1]).read()
+    assert "reversal_band_n = 0.1" in body
+    path = tmp_path / "bad.toml"
+    path.write_text(body.replace("reversal_band_n = 0.1", "reversal_band_n = -0.1"))
+    with pytest.raises(ConfigError) as err:
+        load_controller(path)
+    assert "bad.toml" in str(err.value) and "rate.reversal_band_n" in str(err.value) and "-0.1" in str(err.value)
+
+
 def test_reversal_hysteresis_reverses_once_per_real_crossing(ctrl):
     """A pitch torque that crosses zero twice (a slow sine) plus request noise of the size measured in
     SITL holds (σ ≈ 2 mN·m): without the band the throttles reverse on most noisy samples around each
