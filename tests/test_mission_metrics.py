@@ -393,3 +393,30 @@ def test_acceptance_and_spec_sheet():
     assert {row["item"] for row in rows} >= {"1", "2", "3", "4", "5", "6", "8", "15", "16"}
     radial = next(row for row in rows if row["specification"].startswith("Radial positional"))
     assert radial["measured"].startswith(f"{m['radial_error_rms_mm']:.3g} / 4")
+
+
+def test_idle_current_ignores_short_stops_and_reads_the_hold_after_the_mission():
+    """Item 16: the instants where a turn in place starts or ends pass the speed and rate tests
+    while the rotors work hard; only stretches ≥ IDLE_MIN_S count, and the station keeping after
+    the mission (``hold``) is where a mission that never stops for long idles."""
+    from mauv.mission.metrics import IDLE_MIN_S
+
+    n = 1500
+    t, sig = base_log(n)
+    sig["plant.battery_current"] = np.full(n, 2.0)
+    blip = slice(700, 700 + int(0.5 * IDLE_MIN_S / DT))          # a 0.5 s "stop" at 9 A
+    sig["guidance.surge_setpoint"][blip] = 0.0
+    sig["plant.velocity"][blip, :] = 0.0
+    sig["plant.battery_current"][blip] = 9.0
+    m = metrics(t, sig)
+    assert m["idle_current_a"] is None and m["idle_time_s"] == 0.0
+    # the hold: 3 s stopped at 0.4 A after 0.2 s of settling at 5 A while still turning
+    nh = int(3.2 / DT)
+    th, sh = base_log(nh)
+    sh["guidance.surge_setpoint"][:] = 0.0
+    sh["plant.velocity"][:] = 0.0
+    sh["plant.velocity"][: int(0.2 / DT), 5] = 0.2
+    sh["plant.battery_current"] = np.where(np.arange(nh) < int(0.2 / DT), 5.0, 0.4)
+    m = metrics(t, sig, hold=(th, sh))
+    assert m["idle_current_a"] == pytest.approx(0.4)
+    assert m["idle_time_s"] == pytest.approx(3.0, abs=2 * DT)

@@ -53,7 +53,10 @@ Definitions (all on the TRUE state ``plant.*`` against what the guidance asked f
   largest single ESC/motor current. **Idle current** (item 16, A): median battery current over the
   samples where the vehicle is stopped and hovering: |surge set-point| ≤ :data:`MOVING_SETPOINT_M_S`,
   speed < :data:`IDLE_SPEED_M_S` and body rate ‖ω‖ < :data:`IDLE_RATE_RAD_S` (holding attitude and
-  position: hotel load plus the thrust that trims buoyancy); ``None`` when the run never idles.
+  position: hotel load plus the thrust that trims buoyancy), kept only in stretches that last at
+  least :data:`IDLE_MIN_S` (the instants at the start and end of a turn in place pass the speed and
+  rate tests while the rotors work hard), in the mission and in the optional ``hold`` log (the
+  station keeping after the mission, which the runner passes); ``None`` when neither idles.
 * **Contacts** (item 8, impact strength): from the events of ``mauv.world.contact.contact_events``
   (``ContactEvent`` objects or dicts with the same fields): their number, the peak acceleration
   (m/s², the largest of the events' simulated peaks of the body origin's inertial acceleration),
@@ -85,6 +88,8 @@ MOVING_SETPOINT_M_S = 1e-6
 """|guidance.surge_setpoint| above this counts as commanded motion (cruise-only figures)."""
 IDLE_SPEED_M_S = 0.02
 IDLE_RATE_RAD_S = 0.05
+#: Shortest stretch of idle samples that counts as idling (s).
+IDLE_MIN_S = 1.0
 VERTICAL_PIPE_SIN = 0.1
 """Below this sin(angle between the pipe axis and the vertical) the azimuth reference is north."""
 
@@ -228,6 +233,23 @@ def event_fields(event: Any) -> dict[str, Any]:
     return out
 
 
+def _idle_samples(t, s) -> np.ndarray:
+    """Samples of stretches ≥ :data:`IDLE_MIN_S` long where the vehicle is stopped and hovering
+    (module docstring, item 16)."""
+    nu = s["plant.velocity"]
+    idle = ((np.abs(s["guidance.surge_setpoint"]) <= MOVING_SETPOINT_M_S) & (np.linalg.norm(nu[:, :3], axis=1) < IDLE_SPEED_M_S)
+            & (np.linalg.norm(nu[:, 3:], axis=1) < IDLE_RATE_RAD_S))
+    if not idle.any():
+        return idle
+    dt = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
+    edges = np.diff(np.concatenate([[0], idle.astype(np.int8), [0]]))
+    kept = np.zeros_like(idle)
+    for a, b in zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)):
+        if t[b - 1] - t[a] + dt >= IDLE_MIN_S - 1e-9:
+            kept[a:b] = True
+    return kept
+
+
 def mission_metrics(
     time,
     signals: Mapping[str, Any],
@@ -238,13 +260,15 @@ def mission_metrics(
     target_position=None,
     home_position=None,
     arrival_tolerance_m: float = 0.05,
+    hold=None,
 ) -> dict[str, Any]:
     """Table 3.3 specification sheet of one mission run (definitions in the module docstring).
 
     ``time`` (T,) s and ``signals`` (each (T, …)) of a single, non-diverged run (use
     ``SimResult.truncated()``/``member(i)``); ``route_length`` m of the planned out-and-back
     route; ``reference_speed_nominal`` the reference's cruise speed (m/s); ``events`` the contact
-    events. Returns a flat dict of Python floats, ints, bools and ``None``.
+    events; ``hold`` an optional ``(time, signals)`` of the station keeping after the mission (the
+    idle current only). Returns a flat dict of Python floats, ints, bools and ``None``.
     """
     if not (np.isfinite(route_length) and route_length > 0):
         raise ValueError(f"mission_metrics: route_length must be > 0 m, got {route_length!r}")
@@ -265,7 +289,7 @@ def mission_metrics(
     for mask in legs.values():
         if mask.any():
             cruise |= mask & (limit >= NOMINAL_FRACTION * np.max(limit[mask]))
-    idle = ~moving & (speed < IDLE_SPEED_M_S) & (rate < IDLE_RATE_RAD_S)
+    idle = _idle_samples(t, s)
     done_flag = s["guidance.done"] > 0.5
 
     m: dict[str, Any] = {"records": int(t.size), "log_duration_s": float(t[-1] - t[0])}
@@ -316,8 +340,15 @@ def mission_metrics(
     m["charge_used_mah"] = float(s["plant.battery_charge"][-1] - s["plant.battery_charge"][0]) / 3.6
     m["max_current_a"] = float(np.max(s["plant.battery_current"]))
     m["max_motor_current_a"] = float(np.max(np.abs(s["plant.motor_current"])))
-    m["idle_current_a"] = float(np.median(s["plant.battery_current"][idle])) if idle.any() else None
+    idle_current = [s["plant.battery_current"][idle]]
     m["idle_time_s"] = float(np.sum(np.diff(t)[idle[:-1]]))
+    if hold is not None and len(hold[0]) > 1:
+        t_h, s_h = np.asarray(hold[0], float), {k: np.asarray(v) for k, v in hold[1].items()}
+        idle_h = _idle_samples(t_h, s_h)
+        idle_current.append(s_h["plant.battery_current"][idle_h])
+        m["idle_time_s"] += float(np.sum(np.diff(t_h)[idle_h[:-1]]))
+    idle_current = np.concatenate(idle_current)
+    m["idle_current_a"] = float(np.median(idle_current)) if idle_current.size else None
     m["min_battery_voltage_v"] = float(np.min(s["plant.battery_voltage"]))
 
     ev = [event_fields(e) for e in events]

@@ -269,6 +269,8 @@ def evaluate_run(mission: Mission, result, wall_s: float) -> MissionRun:
     signals = {k: np.asarray(v) for k, v in result.signals.items()}
     done = np.flatnonzero(signals["guidance.done"] > 0.5)
     end = int(done[0]) + 1 if done.size else len(t)
+    # after the mission the vehicle keeps station at its end point: where the idle current is measured
+    hold = (t[end:], {k: v[end:] for k, v in signals.items()}) if done.size else None
     t, signals = t[:end], {k: v[:end] for k, v in signals.items()}
     events = contact_events(t, signals, mission.world)
     ref = mission.reference
@@ -277,7 +279,7 @@ def evaluate_run(mission: Mission, result, wall_s: float) -> MissionRun:
     metrics = mission_metrics(t, signals, route_length=mission.route_length_m,
                               reference_speed_nominal=float(ref.cruise_speed), events=events,
                               target_position=np.asarray(ref.position)[target_index],
-                              home_position=np.asarray(ref.position)[n - 1])
+                              home_position=np.asarray(ref.position)[n - 1], hold=hold)
     metrics["simulated_s"] = float(result.time[-1]) if len(result.time) else 0.0
     metrics["wall_s"] = wall_s
     return MissionRun(result=result, time=t, signals=signals, events=list(events), metrics=metrics, wall_s=wall_s)
