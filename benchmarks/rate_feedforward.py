@@ -28,6 +28,10 @@ VARIANTS = {
     "lead0": {"attitude_lead": 0.0},
     "lead0.45": {"attitude_lead": 0.45},
     "lead0.6": {"attitude_lead": 0.6},
+    # the bend contacts come from the line-of-sight heading correction of an outward drift
+    # (docs/mission.md "Where the hull touches"): less heading per millimetre, or a stronger integral
+    "look0.2": {"lookahead": 0.2},
+    "ilos0.6": {"integral_gain": 0.6},
 }
 
 
