@@ -33,16 +33,22 @@ VARIANTS = {
     "look0.2": {"lookahead": 0.2},
     "ilos0.6": {"integral_gain": 0.6},
 }
+#: Variants of the reference (keys of build_reference), flown with the default guidance.
+REFERENCE_VARIANTS = {
+    # the bend line for a hull turned 4° nose-in, the rotation measured at the contacts
+    "crab4": {"bend_crab_deg": 4.0},
+}
 
 
 def main(names: list[str]) -> None:
     enable_compilation_cache()
-    for name in names or list(VARIANTS):
-        mission = prepare_mission("lab", "r1", guidance_options=VARIANTS[name])
+    for name in names or list(VARIANTS) + list(REFERENCE_VARIANTS):
+        mission = prepare_mission("lab", "r1", guidance_options=VARIANTS.get(name),
+                                  reference_options=REFERENCE_VARIANTS.get(name))
         t0 = time.perf_counter()
         run = run_mission(mission, seed=0)
         checks = acceptance(run.metrics)["checks"]
-        print(json.dumps({"variant": name, "options": VARIANTS[name], "wall_s": time.perf_counter() - t0,
+        print(json.dumps({"variant": name, "options": VARIANTS.get(name, REFERENCE_VARIANTS.get(name)), "wall_s": time.perf_counter() - t0,
                           **{k: c["value"] for k, c in checks.items()}}, default=float), flush=True)
 
 

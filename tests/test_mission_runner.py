@@ -161,3 +161,44 @@ def test_perception_localisation_swaps_in_the_structured_light_fix():
     assert not sitl.controller_inputs_from_plant(m.system)
     with pytest.raises(ValueError, match="allowed in-pipe, suite, perception"):
         prepare_mission("straight", "r1", localisation="sonar")
+
+
+def test_bend_shift_for_a_crabbed_hull_matches_a_3d_rigid_transform():
+    """bend_shift(…, crab) against a brute force: the hull's spheres rotated in 3-D about the bend
+    normal (nose towards the bend centre), placed at radius R − δ, their distance to the torus'
+    centre circle measured directly, over a δ grid and 12 roll angles."""
+    import math
+
+    import numpy as np
+
+    from mauv.mission.reference import bend_shift
+    from mauv.vehicle.design import load_design
+    from mauv.world.hull import vehicle_spheres
+
+    centres, radii = (np.asarray(a, float) for a in vehicle_spheres(load_design("r1")))
+    R, rho = 0.24, 0.08
+
+    def worst(delta, crab):
+        w = np.inf
+        for roll in np.linspace(0.0, 2 * np.pi, 12, endpoint=False):
+            c, s = math.cos(roll), math.sin(roll)
+            body = centres @ np.array([[1, 0, 0], [0, c, s], [0, -s, c]])      # roll about body x
+            # bend plane x–y, centre of the bend at the origin, hull origin at (0, −(R − δ)), body x
+            # along +x, body y towards the centre (+y); crab turns the nose towards the centre
+            ca, sa = math.cos(crab), math.sin(crab)
+            px = body[:, 0] * ca - body[:, 1] * sa
+            py = -(R - delta) + body[:, 0] * sa + body[:, 1] * ca
+            dist = np.hypot(np.hypot(px, py) - R, body[:, 2])                    # to the centre circle
+            w = min(w, float(np.min(rho - dist - radii)))
+        return w
+
+    for crab_deg in (0.0, 4.0):
+        crab = math.radians(crab_deg)
+        delta = bend_shift(R, rho, (centres, radii), crab)
+        grid = np.arange(0.0, 0.03, 2e-4)
+        best = grid[int(np.argmax([worst(d, crab) for d in grid]))]
+        assert abs(delta - best) <= 1e-3, (crab_deg, delta, best)
+        assert worst(delta, crab) >= max(worst(d, crab) for d in grid) - 2e-4
+    # the crab-aware line keeps more clearance for the crabbed hull than the tangent one
+    assert worst(bend_shift(R, rho, (centres, radii), math.radians(4.0)), math.radians(4.0)) > \
+        worst(bend_shift(R, rho, (centres, radii)), math.radians(4.0)) + 1e-3

@@ -99,13 +99,15 @@ class _Piece:
         return _Piece(pts, tans, self.radius[0], self.curvature, self.kind)
 
 
-def bend_shift(bend_radius: float, pipe_radius: float, hull_spheres) -> float:
+def bend_shift(bend_radius: float, pipe_radius: float, hull_spheres, crab: float = 0.0) -> float:
     """Inward offset δ (m) of the reference in a bend that maximises a rigid hull's worst wall
     clearance. The hull (``hull_spheres`` = (centres (S, 3) body m, radii (S,))) is tangent to the
     arc at its origin, moved δ towards the bend centre; a sphere at axial position x and lateral
-    reach ℓ = √(y² + z²) (any roll: its worst side in the bend plane) sits
-    √((R − δ ± ℓ)² + x²) − R from the centerline circle, so its clearance is
-    ρ − |that| − r. δ is the best of a 0.1 mm grid on [0, ρ). None: no shift."""
+    reach ℓ = √(y² + z²) (any roll: its worst side w = ±ℓ in the bend plane) sits
+    √((R − δ − w)² + x²) − R from the centerline circle, so its clearance is ρ − |that| − r.
+    ``crab`` (rad): the hull's nose turned that much towards the bend centre (the sphere's in-plane
+    position rotated: inward x sin c + w cos c, axial x cos c − w sin c). δ is the best of a 0.1 mm
+    grid on [0, ρ). None: no shift."""
     if hull_spheres is None:
         return 0.0
     centres, radii = (np.asarray(a, float) for a in hull_spheres)
@@ -113,7 +115,10 @@ def bend_shift(bend_radius: float, pipe_radius: float, hull_spheres) -> float:
     delta = np.arange(0.0, pipe_radius, 1e-4)[:, None]
     worst = np.full(delta.shape[0], np.inf)
     for side in (1.0, -1.0):
-        dist = np.hypot(bend_radius - delta + side * lateral, centres[:, 0]) - bend_radius
+        w = side * lateral
+        inward = centres[:, 0] * math.sin(crab) + w * math.cos(crab)
+        axial = centres[:, 0] * math.cos(crab) - w * math.sin(crab)
+        dist = np.hypot(bend_radius - delta - inward, axial) - bend_radius
         worst = np.minimum(worst, np.min(pipe_radius - np.abs(dist) - radii, axis=1))
     return float(delta[np.argmax(worst), 0])
 
@@ -123,8 +128,10 @@ def bend_shift(bend_radius: float, pipe_radius: float, hull_spheres) -> float:
 BEND_SHIFT_RAMP = 0.25
 
 
-def shift_bends(points, tangents, curvature, radius, kinds, hull_spheres, ramp: float = BEND_SHIFT_RAMP):
-    """``points`` with every bend's samples moved towards its centre by :func:`bend_shift`, blended
+def shift_bends(points, tangents, curvature, radius, kinds, hull_spheres, ramp: float = BEND_SHIFT_RAMP,
+                crab: float = 0.0):
+    """``points`` with every bend's samples moved towards its centre by :func:`bend_shift` (for a
+    hull turned ``crab`` rad nose-in), blended
     in and out over ``ramp`` metres of the adjoining samples (sin² weight). Arc runs are the
     consecutive samples of kind "arc"; the inward normal is the direction of dt/ds."""
     pts = np.array(points, float)
@@ -138,7 +145,7 @@ def shift_bends(points, tangents, curvature, radius, kinds, hull_spheres, ramp: 
         run = slice(a, b)
         inward = np.gradient(tangents[run], axis=0) if b - a > 2 else np.zeros((b - a, 3))
         inward = inward / np.maximum(np.linalg.norm(inward, axis=1, keepdims=True), 1e-12)
-        delta = bend_shift(1.0 / curvature[a], float(np.min(radius[run])), hull_spheres)
+        delta = bend_shift(1.0 / curvature[a], float(np.min(radius[run])), hull_spheres, crab)
         offset[run] += delta * inward
         for end, n_end in ((a, inward[0]), (b - 1, inward[-1])):
             d = np.abs(s - s[end])
@@ -267,7 +274,7 @@ def speed_profile(s: np.ndarray, cap: np.ndarray, accel: float) -> np.ndarray:
 def build_reference(network, route, *, cruise_speed: float = 0.3, bend_speed: float = 0.2, accel: float = 0.1,
                     lateral_accel: float = 0.05, return_speed: float | None = None, junction_stop: bool = True,
                     spacing: float = 0.01, end_inset: float | None = None, pad_to: int | None = None,
-                    turn_at_target: bool = False, hull_spheres=None) -> Reference:
+                    turn_at_target: bool = False, hull_spheres=None, bend_crab_deg: float = 0.0) -> Reference:
     """Dense out-and-back reference of ``route`` on ``network`` (module docstring).
 
     Speeds in m/s, ``accel`` and ``lateral_accel`` in m/s², ``spacing`` in m (≤ 1 cm by default).
@@ -279,7 +286,8 @@ def build_reference(network, route, *, cruise_speed: float = 0.3, bend_speed: fl
     returns nose first (only where the target's pipe is wide enough, see
     :func:`mauv.mission.planner.can_turn_in_place`); otherwise the return leg is flown in reverse.
     ``hull_spheres`` = (centres (S, 3) body m, radii (S,)), the hull's contact spheres: in bends the
-    reference moves inward by :func:`bend_shift`, where the rigid hull has its largest clearance.
+    reference moves inward by :func:`bend_shift`, where the rigid hull has its largest clearance;
+    ``bend_crab_deg``: for a hull turned that much nose-in (0: tangent), see docs/mission.md.
     """
     for key, value in (("cruise_speed", cruise_speed), ("bend_speed", bend_speed), ("accel", accel),
                        ("lateral_accel", lateral_accel), ("spacing", spacing)):
@@ -300,7 +308,11 @@ def build_reference(network, route, *, cruise_speed: float = 0.3, bend_speed: fl
     legs = []
     for segments, nodes in zip(route.segments, (route.nodes_out, route.nodes_back)):
         legs.append(_leg(network, route, segments, nodes, spacing, junction_stop, inset(nodes[0]), inset(nodes[-1])))
-    legs = [(shift_bends(leg[0], leg[1], leg[3], leg[2], leg[4], hull_spheres),) + tuple(leg[1:]) for leg in legs]
+    if not (np.isfinite(bend_crab_deg) and 0.0 <= bend_crab_deg < 30.0):
+        raise ValueError(f"build_reference: bend_crab_deg = {bend_crab_deg}: must be in [0, 30) degrees")
+    crab = math.radians(bend_crab_deg)
+    legs = [(shift_bends(leg[0], leg[1], leg[3], leg[2], leg[4], hull_spheres, crab=crab),) + tuple(leg[1:])
+            for leg in legs]
     pts = np.concatenate([legs[0][0], legs[1][0]])
     tans = np.concatenate([legs[0][1], legs[1][1]])
     tans = tans / np.linalg.norm(tans, axis=1, keepdims=True)

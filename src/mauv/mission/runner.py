@@ -170,6 +170,7 @@ def prepare_mission(
     margin_m: float = 0.01,
     localisation: str = "in-pipe",
     guidance_options: dict | None = None,
+    reference_options: dict | None = None,
 ) -> Mission:
     """Load, plan and wire a mission (module docstring); raises before any simulation on bad input.
 
@@ -180,6 +181,8 @@ def prepare_mission(
     "suite" flies the suite's own position fix; "perception" replaces it by the structured-light
     fix of the :data:`PERCEPTION_RIG` camera (radial position from the light rings in straight
     pipes, along-pipe position from odometry, no fix in bends, reducers and chambers).
+    ``guidance_options`` / ``reference_options`` override :data:`GUIDANCE_TUNING` /
+    :data:`REFERENCE_TUNING` (keys of ``guidance_params`` / ``build_reference``).
     """
     from mauv.bench.estimation import calibrated_suite
     from mauv.control.config import load_controller
@@ -209,7 +212,8 @@ def prepare_mission(
     route = plan_route(network, start, target, hull_diameter=diameter, hull_length=length, margin=margin_m)
     turn = can_turn_in_place(network, target, turning_reach(spec), margin_m)
     reference = build_reference(network, route, cruise_speed=cruise_speed, turn_at_target=turn,
-                                hull_spheres=vehicle_spheres(spec), **REFERENCE_TUNING)
+                                hull_spheres=vehicle_spheres(spec),
+                                **{**REFERENCE_TUNING, **(reference_options or {})})
     sensors = load_suite(suite)
     if imu_calibrated:
         sensors = calibrated_suite(sensors)
