@@ -158,8 +158,8 @@ def test_bad_parameters_name_key_value_and_range(rig, geometry):
         ibvs.ibvs_params(rig, geometry, gain=-1.0)
     with pytest.raises(ValueError, match=r"max_angle_deg: got 60.*\(0, 45\)"):
         ibvs.ibvs_params(rig, geometry, max_angle_deg=60.0)
-    with pytest.raises(ValueError, match=r"sideslip_source: got 'dvl'"):
-        ibvs.ibvs_params(rig, geometry, sideslip_source="dvl")
+    with pytest.raises(ValueError, match=r"feedforward: got 2.0: allowed \[0, 1\]"):
+        ibvs.ibvs_params(rig, geometry, feedforward=2.0)
     with pytest.raises(ValueError, match=r"unknown keys \['focal'\]"):
         ibvs.CalibrationError({"focal": 0.1})
     with pytest.raises(ValueError, match=r"fx = 0.7.*\(−0.5, 0.5\)"):

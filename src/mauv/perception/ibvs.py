@@ -367,10 +367,7 @@ class IBVSParams:
     min_speed: Any
     max_angle: Any
     hold_time: Any
-    sideslip_gain: Any
-    sideslip_source: Any
     feedforward: Any
-    velocity_filter: Any
     dt: Any
     n_pts: int = static_field(default=DEFAULT_POINTS_PER_RING)
 
@@ -384,29 +381,25 @@ def attitude_gain(ctrl) -> float:
 def ibvs_params(rig, geometry, *, error: CalibrationError | None = None, nominal_radius_m: float = 0.08,
                 gain: float = 2.5, integral_gain: float = 0.0, integral_limit: float = 0.002,
                 cruise_speed: float = 0.2, min_speed: float = 0.05, max_angle_deg: float = 5.0,
-                hold_time: float = 0.5, sideslip_gain: float = 0.0, sideslip_source: str = "image",
-                velocity_filter: float = 0.15, feedforward: float = 1.0, sigma_px: float = DEFAULT_SIGMA_PX,
+                hold_time: float = 0.5, feedforward: float = 1.0, sigma_px: float = DEFAULT_SIGMA_PX,
                 n_pts: int = DEFAULT_POINTS_PER_RING, rate_hz: float = FRAME_RATE_HZ) -> IBVSParams:
     """Validated :class:`IBVSParams`. ``rig``: the NOMINAL rig (what the controller believes);
     ``error``: its calibration error (the TRUE rig that makes the images, and the pipe radius the
     controller assumes = ``nominal_radius_m`` (m, the map's) × (1 + error.radius)). L̂ comes from
     the nominal rig at the assumed radius. Defaults (module docstring, "Gains"): λ = 2.5 s⁻¹,
-    feed-forward on, no integral (k_i ≥ 0 optional, |k_i ∫ŷ| ≤ ``integral_limit``), |ψ_d|, |θ_d| ≤ 5°; ``sideslip_gain``
-    (0…1, default 0) and ``sideslip_source`` ("image": the α–β-filtered d/dt of ŷ minus ū ψ̂,
-    "estimator": nav's body sway/heave) add a crab-angle correction (tried; not used: noisy). Raises ``ValueError`` naming the key, the value and what is allowed.
+    feed-forward on (``feedforward`` ∈ [0, 1] scales it), no integral (k_i ≥ 0 optional,
+    |k_i ∫ŷ| ≤ ``integral_limit``), |ψ_d|, |θ_d| ≤ 5°. Raises ``ValueError`` naming the key, the
+    value and what is allowed.
     """
     error = error or CalibrationError()
     problems = []
     for key, value in (("gain", gain), ("cruise_speed", cruise_speed), ("min_speed", min_speed),
                        ("max_angle_deg", max_angle_deg), ("hold_time", hold_time), ("rate_hz", rate_hz),
-                       ("nominal_radius_m", nominal_radius_m), ("integral_limit", integral_limit),
-                       ("velocity_filter", velocity_filter)):
+                       ("nominal_radius_m", nominal_radius_m), ("integral_limit", integral_limit)):
         if not (math.isfinite(value) and value > 0):
             problems.append(f"{key}: got {value!r}: must be a finite number > 0")
-    if sideslip_source not in ("image", "estimator"):
-        problems.append(f"sideslip_source: got {sideslip_source!r}: allowed 'image', 'estimator'")
-    if not (math.isfinite(sideslip_gain) and 0.0 <= sideslip_gain <= 1.0):
-        problems.append(f"sideslip_gain: got {sideslip_gain!r}: allowed [0, 1]")
+    if not (math.isfinite(feedforward) and 0.0 <= feedforward <= 1.0):
+        problems.append(f"feedforward: got {feedforward!r}: allowed [0, 1]")
     for key, value in (("integral_gain", integral_gain), ("sigma_px", sigma_px)):
         if not (math.isfinite(value) and value >= 0):
             problems.append(f"{key}: got {value!r}: must be a finite number >= 0")
@@ -430,8 +423,7 @@ def ibvs_params(rig, geometry, *, error: CalibrationError | None = None, nominal
                       l_pinv=np.linalg.pinv(L), gain=f(gain), integral_gain=f(integral_gain),
                       integral_limit=f(integral_limit), cruise_speed=f(cruise_speed), min_speed=f(min_speed),
                       max_angle=f(math.radians(max_angle_deg)), hold_time=f(hold_time),
-                      sideslip_gain=f(sideslip_gain), sideslip_source=f(1.0 if sideslip_source == "image" else 0.0),
-                      velocity_filter=f(velocity_filter), feedforward=f(feedforward), dt=f(1.0 / rate_hz),
+                      feedforward=f(feedforward), dt=f(1.0 / rate_hz),
                       n_pts=int(n_pts))
 
 
@@ -453,7 +445,7 @@ def synthesise_features(params: IBVSParams, p_true, q_true, key):
     return jnp.where(jnp.isfinite(s), s, 0.0), counts, reason.astype(jnp.int32)
 
 
-def setpoint_law(params: IBVSParams, s, sigma, q_frame, u_est, lateral_rate=None, sway_est=None):
+def setpoint_law(params: IBVSParams, s, sigma, q_frame, u_est):
     """The set-point law of the module docstring for one frame.
 
     ``s`` (2K,) features, ``sigma`` (2,) the offset integral ∫(ŷ, ẑ) dt (m·s), ``q_frame`` (4) the
@@ -466,15 +458,7 @@ def setpoint_law(params: IBVSParams, s, sigma, q_frame, u_est, lateral_rate=None
     lam = params.gain
     v = -lam * (xi + jnp.concatenate([params.integral_gain * sigma, jnp.zeros(2)]))
     u = jnp.maximum(jnp.where(jnp.isfinite(u_est), u_est, 0.0), params.min_speed)
-    # sideslip: the lateral velocity the heading does not explain (pipe frame y, z), from the
-    # image (filtered d/dt of ŷ, ẑ minus ū·(ψ̂, −θ̂)) or from the estimator's body sway/heave
-    zero2 = jnp.zeros(2)
-    rate = zero2 if lateral_rate is None else lateral_rate
-    sway = zero2 if sway_est is None else jnp.where(jnp.isfinite(sway_est), sway_est, 0.0)
-    slip_img = rate - u * jnp.stack([xi[3], -xi[2]])
-    slip = jnp.where(params.sideslip_source > 0.5, slip_img, sway)
-    v_cmd = v[:2] - params.sideslip_gain * slip
-    psi_raw, theta_raw = v_cmd[0] / u, -v_cmd[1] / u
+    psi_raw, theta_raw = v[0] / u, -v[1] / u
     psi_d = jnp.clip(psi_raw, -params.max_angle, params.max_angle)
     theta_d = jnp.clip(theta_raw, -params.max_angle, params.max_angle)
     d_theta, d_psi = theta_d - xi[2], psi_d - xi[3]
@@ -505,8 +489,6 @@ class IBVSState:
     surge: Array
     y_prev: Array
     sigma: Array
-    track: Array
-    track_rate: Array
     count: Array
     last_ok: Array
     xi: Array
@@ -551,7 +533,7 @@ class IBVSGuidance(Block):
         return IBVSState(key=key, queue_s=jnp.zeros((n, m)), queue_q=jnp.tile(unit, (n, 1)),
                          queue_reason=jnp.full(n, NO_FRAME, jnp.int32), queue_stamp=jnp.zeros(n),
                          q_sp=unit, ff=jnp.zeros(3), surge=jnp.zeros(()), y_prev=jnp.array([0.0, 1.0, 0.0]),
-                         sigma=jnp.zeros(2), track=jnp.zeros(2), track_rate=jnp.zeros(2), count=jnp.zeros(()), last_ok=jnp.asarray(-1e9), xi=jnp.zeros(4),
+                         sigma=jnp.zeros(2), count=jnp.zeros(()), last_ok=jnp.asarray(-1e9), xi=jnp.zeros(4),
                          v=jnp.zeros(4), s=jnp.zeros(m), reason=jnp.asarray(NO_FRAME, jnp.int32))
 
     def step(self, params: IBVSParams, state: IBVSState, inputs, t):
@@ -577,17 +559,7 @@ class IBVSGuidance(Block):
         qr, qt = push(state.queue_reason, reason), push(state.queue_stamp, jnp.asarray(t, float))
         s, q_frame, ok = qs[0], qq[0], qr[0] == 0
         u_est = x["velocity"][0]
-        # α–β tracker of the offset estimate (critically damped, ω_f = 1/velocity_filter): ẏ, ż
-        xi_meas = params.l_pinv @ s
-        wf = 1.0 / params.velocity_filter
-        first = state.count < 1
-        pred = state.track + params.dt * state.track_rate
-        innov = xi_meas[:2] - pred
-        track = jnp.where(first, xi_meas[:2], pred + jnp.minimum(2.0 * wf * params.dt, 1.0) * innov)
-        track_rate = jnp.where(first, 0.0, state.track_rate + wf * wf * params.dt * innov)
-        track = jnp.where(ok, track, state.track)
-        track_rate = jnp.where(ok, track_rate, state.track_rate)
-        law = setpoint_law(params, s, state.sigma, q_frame, u_est, track_rate, x["velocity"][1:])
+        law = setpoint_law(params, s, state.sigma, q_frame, u_est)
         q_sp, y_new = level_attitude(law["x_d"], state.y_prev)
         moving = jnp.maximum(jnp.where(jnp.isfinite(u_est), u_est, 0.0), 0.0) > params.min_speed
         sigma = state.sigma + jnp.where(ok & moving, params.dt, 0.0) * law["xi"][:2]
@@ -599,7 +571,7 @@ class IBVSGuidance(Block):
             key=key, queue_s=qs, queue_q=qq, queue_reason=qr, queue_stamp=qt,
             q_sp=jnp.where(ok, q_sp, state.q_sp), ff=jnp.where(ok, law["rate_feedforward"], 0.0),
             surge=jnp.where(cruising, params.cruise_speed, 0.0), y_prev=jnp.where(ok, y_new, state.y_prev),
-            sigma=sigma, track=track, track_rate=track_rate, count=state.count + jnp.where(ok, 1.0, 0.0), last_ok=last_ok,
+            sigma=sigma, count=state.count + jnp.where(ok, 1.0, 0.0), last_ok=last_ok,
             xi=jnp.where(ok, law["xi"], state.xi), v=jnp.where(ok, law["v"], state.v), s=jnp.where(ok, s, state.s),
             reason=qr[0],
         )
