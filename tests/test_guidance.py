@@ -296,6 +296,51 @@ def test_turn_in_place_at_a_corner(step_fn):
     assert np.allclose(out["reference_tangent"], ey)
 
 
+def test_stop_dwell_holds_the_stop_point_before_turning(step_fn):
+    """With stop_dwell = 0.5 s (25 periods at 50 Hz) the block arrives, holds the stop point with
+    surge k_hold·d (no turn, attitude set-point still along the incoming direction) for 25 updates,
+    then turns; an overshoot past the stop is backed up onto it meanwhile."""
+    a = np.stack([np.linspace(0, 1, 101), np.zeros(101), np.zeros(101)], 1)
+    b = np.stack([np.ones(101), np.linspace(0, 1, 101), np.zeros(101)], 1)
+    ey = np.array([0.0, 1.0, 0.0])
+    pts = np.concatenate([a, b])
+    tans = np.concatenate([np.tile(EX, (101, 1)), np.tile(ey, (101, 1))])
+    stop = np.zeros(202)
+    stop[100] = stop[-1] = 1
+    ref = _reference(pts, tans, np.ones(202), np.where(stop > 0, 0.0, 0.2), stop, np.zeros(202), pad=10)
+    params = _params(ref, stop_dwell=0.5, hold_gain=1.0)
+    state = BLOCK.init(params, None)
+    corner = np.array([1.0, 0.0, 0.0])
+    state, out = step_fn(params, state, corner - [0.3, 0, 0], _heading_q(EX), jnp.array([0.2, 0, 0]))
+    turning = []
+    for k in range(30):
+        p = corner + [0.004, 0, 0]  # 4 mm past the stop, at rest
+        state, out = step_fn(params, state, p, _heading_q(EX), jnp.array([0.0, 0, 0]))
+        turning.append(float(out["turning"]))
+        if not turning[-1]:
+            assert float(out["surge_setpoint"]) == pytest.approx(-1.0 * 0.004, abs=1e-12)
+            assert np.allclose(quat.rotate(out["attitude_setpoint"], jnp.asarray(EX)), EX, atol=1e-9)
+    assert turning.index(1.0) == 24 and all(turning[24:])
+    assert np.allclose(quat.rotate(out["attitude_setpoint"], jnp.asarray(EX)), ey, atol=1e-12)
+
+
+def test_a_samples_own_lookahead_replaces_the_guidances(step_fn):
+    """A reference sample with ``lookahead`` 0.5 m steers at atan(e / 0.5 m) there, the others at
+    the guidance's 0.2 m (the analytic LOS angle)."""
+    ref, m = _out_and_back()
+    la = np.zeros(len(np.asarray(ref.s)))
+    la[30:80] = 0.5
+    ref = replace(ref, lookahead=la)
+    params = _params(ref)
+    e = 0.01
+    for x, delta in ((0.5, 0.5), (0.1, 0.2), (1.0, 0.2)):
+        state = BLOCK.init(params, None)
+        state = replace(state, k=jnp.asarray(int(round(x / 0.01)), jnp.int32))
+        state, out = step_fn(params, state, np.array([x, e, 0.0]), _heading_q(EX), jnp.array([0.2, 0.0, 0.0]))
+        _, _, yaw = np.asarray(quat.to_euler(out["attitude_setpoint"]))
+        assert yaw == pytest.approx(math.atan2(-e, delta), abs=1e-12), x
+
+
 # ------------------------------------------------------------------------ closed loop (kinematic)
 
 

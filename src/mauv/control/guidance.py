@@ -45,7 +45,9 @@ Law, per update (period h = 1/rate_hz):
 4. **Stops**: when the projection sits at a stop with |d| < ``stop_tolerance`` and the estimated
    surge speed below ``stop_speed``, the block turns in place: surge 0, attitude set-point the
    heading after the stop, until the attitude error is below ``stop_attitude_tol``; then the stop
-   is released. The last sample's stop ends the mission (``done`` = 1, ``phase`` = 2).
+   is released. With ``stop_dwell`` > 0 it first holds the stop point (surge k_hold d) that long,
+   so it turns at rest. The last sample's stop ends the mission (``done`` = 1, ``phase`` = 2). A
+   reference sample's own ``lookahead`` (> 0, e.g. on a bend's chords) replaces Δ there.
 5. **Rate feed-forward** (``rate_feedforward`` gain, 0 = off): the set-point's x axis follows the
    lead tangent t(s) while the reference point moves along +s at the commanded speed v, so it
    turns at ω = v · t × dt/ds (NED; the same for both heading signs, since x = ±t), output in the
@@ -94,7 +96,10 @@ class GuidanceParams:
     slow-down; the eccentricity that the slow-down penalises changes slowly, the estimate's noise
     does not); ``cross_track_damping`` T_d (s: the LOS law steers on e + T_d ė_⟂, ė_⟂ the
     estimated lateral velocity R(q̂)v̂ ⟂ t — damping for a hull whose course lags its heading and
-    which the pipe pushes off-centre); ``dt`` (s, the block period).
+    which the pipe pushes off-centre); ``stop_dwell`` (s: after arriving at a stop the vehicle
+    holds the stop point this long before it turns, so that it turns at rest — a hull that turns
+    while it still moves slides sideways, it has no sway force to stop that); ``dt`` (s, the block
+    period).
     """
 
     reference: Any
@@ -118,6 +123,7 @@ class GuidanceParams:
     cross_track_damping: Array
     rate_feedforward: Array
     dt: Array
+    stop_dwell: Array = 0.0
 
 
 def guidance_params(reference, *, hull_radius: float, rate_hz: float = 50.0, lookahead: float = 0.1,
@@ -128,7 +134,7 @@ def guidance_params(reference, *, hull_radius: float, rate_hz: float = 50.0, loo
                     stop_attitude_tol_deg: float = 2.0, attitude_lead: float = 0.18,
                     speed_lead: float = 0.5, reject_distance: float = 0.15, los_filter: float = 0.0,
                     slowdown_filter: float = 1.0, cross_track_damping: float = 0.0,
-                    rate_feedforward: float = 0.0) -> GuidanceParams:
+                    rate_feedforward: float = 0.0, stop_dwell: float = 0.0) -> GuidanceParams:
     """:class:`GuidanceParams` with the documented defaults; every value checked (ValueError names it)."""
     reverse_lookahead = lookahead if reverse_lookahead is None else reverse_lookahead
     values = dict(hull_radius=hull_radius, rate_hz=rate_hz, lookahead=lookahead, reverse_lookahead=reverse_lookahead,
@@ -141,7 +147,8 @@ def guidance_params(reference, *, hull_radius: float, rate_hz: float = 50.0, loo
             raise ValueError(f"guidance: {key} = {value}: must be a finite number > 0")
     for key, value in (("integral_gain", integral_gain), ("attitude_lead", attitude_lead), ("speed_lead", speed_lead),
                        ("los_filter", los_filter), ("slowdown_filter", slowdown_filter),
-                       ("cross_track_damping", cross_track_damping), ("rate_feedforward", rate_feedforward)):
+                       ("cross_track_damping", cross_track_damping), ("rate_feedforward", rate_feedforward),
+                       ("stop_dwell", stop_dwell)):
         if not (np.isfinite(value) and value >= 0):
             raise ValueError(f"guidance: {key} = {value}: must be a finite number ≥ 0")
     if not 0.0 <= min_speed_factor <= 1.0:
@@ -156,14 +163,15 @@ def guidance_params(reference, *, hull_radius: float, rate_hz: float = 50.0, loo
                           attitude_lead=f(attitude_lead), speed_lead=f(speed_lead),
                           reject_distance=f(reject_distance), los_filter=f(los_filter),
                           slowdown_filter=f(slowdown_filter), cross_track_damping=f(cross_track_damping),
-                          rate_feedforward=f(rate_feedforward), dt=f(1.0 / rate_hz))
+                          rate_feedforward=f(rate_feedforward), dt=f(1.0 / rate_hz), stop_dwell=f(stop_dwell))
 
 
 @pytree_dataclass
 class GuidanceState:
     """``k`` segment index, ``frac`` position in it (0…1), ``released`` last released stop (−1: none),
     ``turning`` (0/1), ``done`` (0/1), ``y_prev`` (3) last set-point's body y axis, ``sigma`` (3) LOS integral (m·s),
-    ``e_los`` / ``e_slow`` (3) the cross-track error low-passed for the LOS law and for the slow-down (m)."""
+    ``e_los`` / ``e_slow`` (3) the cross-track error low-passed for the LOS law and for the slow-down (m),
+    ``dwell`` (s) time held at the present stop since arriving (0 away from a stop)."""
 
     k: Array
     frac: Array
@@ -174,6 +182,7 @@ class GuidanceState:
     sigma: Array
     e_los: Array
     e_slow: Array
+    dwell: Array = 0.0
 
 
 def _normalize(v, fallback):
@@ -294,6 +303,8 @@ def guidance_step(params: GuidanceParams, state: GuidanceState, position, attitu
     e_slow = jnp.where(valid, lowpass(state.e_slow, e_perp, params.slowdown_filter), perp(state.e_slow))
     sigma = perp(state.sigma)
     lookahead = jnp.where(sign < 0, params.reverse_lookahead, params.lookahead)
+    if ref.lookahead is not None:  # a per-sample lookahead (e.g. a bend's chords)
+        lookahead = jnp.where(ref.lookahead[jb] > 0, ref.lookahead[jb], lookahead)
     m_dir = _normalize(lookahead * t_ff - e_los - params.integral_gain * sigma, t_r)
     x_los = sign * m_dir
     x_body = quat.rotate(q, jnp.asarray([1.0, 0.0, 0.0]))
@@ -304,7 +315,10 @@ def guidance_step(params: GuidanceParams, state: GuidanceState, position, attitu
     final = stop_lim >= n_last
     arrived = at_stop & (jnp.abs(d_stop) < params.stop_tolerance) & (jnp.abs(u) < params.stop_speed)
     arrived = arrived & valid
-    turning = (state.turning > 0) | arrived
+    # once arrived, hold the stop point for stop_dwell before turning (latched until released)
+    holding = (state.turning <= 0) & (arrived | (state.dwell > 0))
+    dwell = jnp.where(holding, state.dwell + params.dt, 0.0)
+    turning = (state.turning > 0) | (holding & (dwell >= params.stop_dwell))
     done = (state.done > 0) | (turning & final)
     # heading after the stop: the next sample's when it is a duplicate of the stop point (a corner
     # turned in place, the reversal at the target), else the stop's own (e.g. a fillet's start)
@@ -358,6 +372,7 @@ def guidance_step(params: GuidanceParams, state: GuidanceState, position, attitu
         sigma=sigma_new,
         e_los=e_los,
         e_slow=e_slow,
+        dwell=jnp.where(turning, 0.0, dwell),
     )
     outputs = {
         "attitude_setpoint": q_sp,
@@ -412,7 +427,7 @@ class GuidanceBlock(Block):
     def init(self, params: GuidanceParams, key):
         return GuidanceState(k=jnp.asarray(0, jnp.int32), frac=jnp.asarray(0.0), released=jnp.asarray(-1, jnp.int32),
                              turning=jnp.asarray(0.0), done=jnp.asarray(0.0), y_prev=jnp.asarray([0.0, 1.0, 0.0]),
-                             sigma=jnp.zeros(3), e_los=jnp.zeros(3), e_slow=jnp.zeros(3))
+                             sigma=jnp.zeros(3), e_los=jnp.zeros(3), e_slow=jnp.zeros(3), dwell=jnp.asarray(0.0))
 
     def step(self, params: GuidanceParams, state: GuidanceState, inputs, t):
         x = {k: jnp.broadcast_to(jnp.asarray(v, dtype=float), _SHAPES[k]) for k, v in inputs.items()}
