@@ -74,9 +74,10 @@ def test_short_mission_flies_there_and_back_and_writes_the_run_folder(tmp_path):
     assert any(c.startswith("plant.clearance") for c in log) and any(c.startswith("guidance.progress") for c in log)
 
 
-def _hull_clearance_along(mission):
-    """Min wall clearance (m) of the contact spheres with the body origin on each reference sample,
-    body x along the tangent (any roll: spheres are checked at 8 roll angles), by the world's query."""
+def _hull_clearance_along(mission, step: int = 3, turns: bool = False):
+    """Min wall clearance (m) of the contact spheres with the body origin on every ``step``-th
+    reference sample, body x along the tangent (any roll: spheres are checked at 8 roll angles), by
+    the world's query; ``turns``: also at 6 headings between the two samples of each in-place corner."""
     import numpy as np
 
     from mauv.core import quaternion as quat
@@ -87,13 +88,21 @@ def _hull_clearance_along(mission):
     ref = mission.reference
     n = int(ref.n)
     centres, radii = (np.asarray(a) for a in vehicle_spheres(mission.design))
+    heading = np.asarray(ref.heading_sign)[:n, None] * np.asarray(ref.tangent)[:n]
+    poses = [(np.asarray(ref.position[i]), heading[i]) for i in range(0, n, step)]
+    if turns:
+        corners = np.flatnonzero(np.linalg.norm(np.diff(np.asarray(ref.position)[:n], axis=0), axis=1) < 1e-9)
+        for i in corners:
+            for f in np.linspace(0.0, 1.0, 6):
+                x = (1 - f) * heading[i] + f * heading[i + 1]
+                if np.linalg.norm(x) > 1e-6:
+                    poses.append((np.asarray(ref.position[i]), x / np.linalg.norm(x)))
     worst = np.inf
-    for i in range(0, n, 3):
-        x = np.asarray(ref.heading_sign[i]) * np.asarray(ref.tangent[i])
+    for p, x in poses:
         q, _ = level_attitude(x, np.array([0.0, 1.0, 0.0]))
         for roll in np.linspace(0.0, np.pi, 8, endpoint=False):
             qr = quat.multiply(np.asarray(q), np.asarray(quat.from_euler(roll, 0.0, 0.0)))
-            pts = np.asarray(ref.position[i]) + np.asarray(quat.rotate(np.asarray(qr)[None], centres))
+            pts = p + np.asarray(quat.rotate(np.asarray(qr)[None], centres))
             worst = min(worst, float(np.min(np.asarray(query(mission.world.geometry, pts).clearance) - radii)))
     return worst
 
@@ -202,3 +211,33 @@ def test_bend_shift_for_a_crabbed_hull_matches_a_3d_rigid_transform():
     # the crab-aware line keeps more clearance for the crabbed hull than the tangent one
     assert worst(bend_shift(R, rho, (centres, radii), math.radians(4.0)), math.radians(4.0)) > \
         worst(bend_shift(R, rho, (centres, radii)), math.radians(4.0)) + 1e-3
+
+
+def test_chord_bends_keep_the_predicted_clearance_by_the_worlds_wall_query():
+    """A lab reference with every bend flown as 8 chords (stop and turn in place at each vertex):
+    the hull's spheres, with the body origin on each reference sample along its chord, and swept
+    through the in-place turn at each vertex, keep at least the clearance chord_shift predicts from
+    its in-plane bend geometry — checked by the world's own 3-D wall query at 8 roll angles — and
+    the prediction is tight (within 1 mm). Every vertex is a stop with a duplicate sample that
+    carries the next chord's direction, and chord samples are straight (curvature 0)."""
+    import math
+
+    import numpy as np
+
+    from mauv.mission.reference import chord_shift
+    from mauv.world.hull import vehicle_spheres
+
+    m = prepare_mission("lab", reference_options={"bend_chords": 8})
+    ref = m.reference
+    n = int(ref.n)
+    _, predicted = chord_shift(0.24, 0.08, math.pi / 2, vehicle_spheres(m.design), 8)
+    assert 0.004 < predicted < 0.009
+    measured = _hull_clearance_along(m, step=1, turns=True)
+    assert measured >= predicted - 5e-4, (measured, predicted)
+    assert measured <= predicted + 1e-3, (measured, predicted)
+    pos, stop = np.asarray(ref.position)[:n], np.asarray(ref.stop)[:n]
+    dup = np.flatnonzero(np.linalg.norm(np.diff(pos, axis=0), axis=1) < 1e-9)
+    assert np.all(stop[dup] == 1.0)
+    # 4 bends × 9 vertices per leg, plus the target's reversal
+    assert len(dup) == 2 * 4 * 9 + 1
+    assert np.all(np.asarray(ref.curvature)[:n] == 0.0)  # no arc left

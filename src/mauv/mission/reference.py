@@ -55,7 +55,8 @@ class Reference:
     target (the last outbound sample: ``position[target_index]`` is the arrival point, inset from an
     open-end target); ``cruise_speed`` m/s (the outbound cap); ``roll_axis`` (K, 3) the body y
     axis the attitude set-point turns to where the hull points within 30° of the vertical (see
-    :func:`roll_axes`).
+    :func:`roll_axes`); ``lookahead`` (K,) m the line-of-sight lookahead on that sample (0: the
+    guidance's own; None: 0 everywhere).
     """
 
     s: Array
@@ -72,6 +73,7 @@ class Reference:
     target_index: Array
     cruise_speed: Array
     roll_axis: Array = None
+    lookahead: Array = None
 
 
 class _Piece:
@@ -123,15 +125,95 @@ def bend_shift(bend_radius: float, pipe_radius: float, hull_spheres, crab: float
     return float(delta[np.argmax(worst), 0])
 
 
+def _bend_plane_distance(points, bend_radius: float, bend_angle: float):
+    """Distance (m) of in-plane points (..., 2) from a bend's centerline: the arc of radius R about
+    the origin from angle 0 to θ (counter-clockwise, starting at (R, 0) heading +y), continued by
+    its incoming straight (x = R, y ≤ 0) and its outgoing straight (from the arc's end along its
+    tangent). Where a point lies beyond a piece's end that piece does not count."""
+    pts = np.asarray(points, float)
+    angle = np.arctan2(pts[..., 1], pts[..., 0])
+    on_arc = (angle >= 0.0) & (angle <= bend_angle)
+    d_arc = np.where(on_arc, np.abs(np.hypot(pts[..., 0], pts[..., 1]) - bend_radius), np.inf)
+    d_in = np.where(pts[..., 1] <= 0.0, np.abs(pts[..., 0] - bend_radius), np.inf)
+    radial = np.array([math.cos(bend_angle), math.sin(bend_angle)])
+    along_out = np.array([-math.sin(bend_angle), math.cos(bend_angle)])
+    rel = pts - bend_radius * radial
+    d_out = np.where(rel @ along_out >= 0.0, np.abs(rel @ radial), np.inf)
+    return np.minimum(d_arc, np.minimum(d_in, d_out))
+
+
+def hull_bend_clearance(origins, headings, bend_radius: float, pipe_radius: float, bend_angle: float,
+                        hull_spheres) -> float:
+    """Worst wall clearance (m) of a rigid hull over in-plane poses in a bend (geometry of
+    :func:`_bend_plane_distance`): body origin ``origins`` (M, 2) m, body x at angle ``headings``
+    (M,) rad in the bend plane. Each sphere's lateral reach ℓ = √(y² + z²) is put on both sides in
+    the plane (any roll, as :func:`bend_shift`); clearance = ρ − distance − radius."""
+    centres, radii = (np.asarray(a, float) for a in hull_spheres)
+    lateral = np.hypot(centres[:, 1], centres[:, 2])
+    heading = np.stack([np.cos(headings), np.sin(headings)], -1)[:, None, :]
+    normal = np.stack([-np.sin(headings), np.cos(headings)], -1)[:, None, :]
+    origins = np.asarray(origins, float)[:, None, :]
+    worst = np.inf
+    for side in (1.0, -1.0):
+        spheres = origins + centres[None, :, 0, None] * heading + side * lateral[None, :, None] * normal
+        dist = _bend_plane_distance(spheres, bend_radius, bend_angle)
+        worst = min(worst, float(np.min(pipe_radius - dist - radii[None, :])))
+    return worst
+
+
+def chord_poses(bend_radius: float, bend_angle: float, n_chords: int, delta: float, samples: int = 24):
+    """In-plane hull poses (origins (M, 2), headings (M,)) of a bend flown as ``n_chords`` straight
+    chords between N + 1 vertices on the arc of radius R − δ (equal angles, the first and last at
+    the arc's ends), turning in place at every vertex: along each chord with body x along it, and
+    at each vertex the heading swept from the previous direction (the incoming straight's at the
+    first) to the next (the outgoing straight's at the last)."""
+    angles = np.linspace(0.0, bend_angle, n_chords + 1)
+    vertices = (bend_radius - delta) * np.stack([np.cos(angles), np.sin(angles)], -1)
+    chords = np.diff(vertices, axis=0)
+    directions = np.arctan2(chords[:, 1], chords[:, 0])
+    sweep = np.concatenate([[0.5 * math.pi], directions, [0.5 * math.pi + bend_angle]])
+    f = np.linspace(0.0, 1.0, samples)[:, None]
+    origins = [vertices[k] + f * chords[k] for k in range(n_chords)]
+    headings = [np.full(samples, directions[k]) for k in range(n_chords)]
+    origins += [np.repeat(vertices[k][None], samples, 0) for k in range(n_chords + 1)]
+    headings += [np.linspace(sweep[k], sweep[k + 1], samples) for k in range(n_chords + 1)]
+    return np.concatenate(origins), np.concatenate(headings)
+
+
+def chord_shift(bend_radius: float, pipe_radius: float, bend_angle: float, hull_spheres, n_chords: int):
+    """(δ, clearance): the inward shift of the chord vertices (best of a 0.5 mm grid on [0, ρ)) that
+    maximises the worst clearance of the hull over :func:`chord_poses`, and that clearance (m)."""
+    best = (-np.inf, 0.0)
+    for delta in np.arange(0.0, pipe_radius, 5e-4):
+        clearance = hull_bend_clearance(*chord_poses(bend_radius, bend_angle, n_chords, delta),
+                                        bend_radius, pipe_radius, bend_angle, hull_spheres)
+        best = max(best, (clearance, float(delta)))
+    return best[1], best[0]
+
+
 #: Length (m) over which the bend shift is blended in and out along the straights either side of
 #: an arc (the rigid hull reaches the arc's walls before its origin enters the arc).
 BEND_SHIFT_RAMP = 0.25
 
 
+def _arc_runs(kinds):
+    """(a, b) index pairs of the runs of consecutive "arc" samples (a … b − 1)."""
+    arc = np.array([k == "arc" for k in kinds])
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], arc.astype(int), [0]])))
+    return list(zip(edges[::2], edges[1::2]))
+
+
+def _run_angle(tangents, a: int, b: int) -> float:
+    """Turn angle (rad) of the arc run a … b − 1: from the tangent before it to its last one."""
+    t0, t1 = tangents[max(a - 1, 0)], tangents[b - 1]
+    return math.acos(float(np.clip(t0 @ t1 / (np.linalg.norm(t0) * np.linalg.norm(t1)), -1.0, 1.0)))
+
+
 def shift_bends(points, tangents, curvature, radius, kinds, hull_spheres, ramp: float = BEND_SHIFT_RAMP,
-                crab: float = 0.0):
+                crab: float = 0.0, n_chords: int = 0):
     """``points`` with every bend's samples moved towards its centre by :func:`bend_shift` (for a
-    hull turned ``crab`` rad nose-in), blended
+    hull turned ``crab`` rad nose-in; with ``n_chords`` > 0 by :func:`chord_shift`, for the bend
+    flown as that many chords), blended
     in and out over ``ramp`` metres of the adjoining samples (sin² weight). Arc runs are the
     consecutive samples of kind "arc"; the inward normal is the direction of dt/ds."""
     pts = np.array(points, float)
@@ -139,13 +221,16 @@ def shift_bends(points, tangents, curvature, radius, kinds, hull_spheres, ramp: 
     if hull_spheres is None or not arc.any():
         return pts
     s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
-    edges = np.flatnonzero(np.diff(np.concatenate([[0], arc.astype(int), [0]])))
     offset = np.zeros_like(pts)
-    for a, b in zip(edges[::2], edges[1::2]):  # samples a … b−1 are one arc
+    for a, b in _arc_runs(kinds):  # samples a … b−1 are one arc
         run = slice(a, b)
         inward = np.gradient(tangents[run], axis=0) if b - a > 2 else np.zeros((b - a, 3))
         inward = inward / np.maximum(np.linalg.norm(inward, axis=1, keepdims=True), 1e-12)
-        delta = bend_shift(1.0 / curvature[a], float(np.min(radius[run])), hull_spheres, crab)
+        if n_chords > 0:
+            delta, _ = chord_shift(1.0 / curvature[a], float(np.min(radius[run])), _run_angle(tangents, a, b),
+                                   hull_spheres, n_chords)
+        else:
+            delta = bend_shift(1.0 / curvature[a], float(np.min(radius[run])), hull_spheres, crab)
         offset[run] += delta * inward
         for end, n_end in ((a, inward[0]), (b - 1, inward[-1])):
             d = np.abs(s - s[end])
@@ -154,6 +239,52 @@ def shift_bends(points, tangents, curvature, radius, kinds, hull_spheres, ramp: 
             w = np.where(near & side, np.cos(0.5 * math.pi * d / ramp) ** 2, 0.0)
             offset += (delta * w)[:, None] * n_end
     return pts + offset
+
+
+def chord_bends(points, tangents, radius, curvature, kinds, stops, n_chords: int, spacing: float):
+    """One leg's samples with every bend (arc run) replaced by ``n_chords`` straight chords that the
+    vehicle flies stop-to-stop, turning in place at each vertex (docs/mission.md "Bends flown as
+    chords"). The vertices sit at equal arc-length fractions of the (already shifted) arc samples,
+    from the sample before the run (the arc's start) to its last sample (the arc's end); every
+    vertex is a corner in the reference's convention — the incoming sample is a stop and a
+    duplicate sample carries the outgoing direction. Chord samples: kind "chord", curvature 0,
+    radius the run's smallest. Returns the six arrays of :func:`_leg`."""
+    pts, tans, rad = (np.asarray(a, float) for a in (points, tangents, radius))
+    curv, stop, kinds = np.asarray(curvature, float), np.asarray(stops, float), list(kinds)
+    runs = _arc_runs(kinds)
+    if n_chords <= 0 or not runs:
+        return pts, tans, rad, curv, kinds, stop
+    out = [[] for _ in range(6)]
+
+    def emit(p, t, r, c, k, st):
+        for lst, value in zip(out, (p, t, r, c, k, st)):
+            lst.append(value)
+
+    done = 0
+    for a, b in runs:
+        first = max(a - 1, 0)  # the arc's start point (the previous piece's last sample)
+        for i in range(done, first + 1):
+            emit(pts[i], tans[i], rad[i], curv[i], kinds[i], stop[i])
+        out[5][-1] = 1.0  # stop at the arc's start and turn onto the first chord
+        poly = pts[first:b]
+        arc_s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(poly, axis=0), axis=1))])
+        targets = np.linspace(0.0, arc_s[-1], n_chords + 1)
+        vertices = np.stack([np.interp(targets, arc_s, poly[:, j]) for j in range(3)], axis=1)
+        r_run = float(np.min(rad[first:b]))
+        for k in range(n_chords):
+            chord = vertices[k + 1] - vertices[k]
+            length = float(np.linalg.norm(chord))
+            direction = chord / length
+            m = max(1, int(math.ceil(length / spacing - 1e-9)))
+            for f in np.linspace(0.0, 1.0, m + 1):  # from the vertex (duplicate, new direction) on
+                emit(vertices[k] + f * chord, direction, r_run, 0.0, "chord", 0.0)
+            out[5][-1] = 1.0  # stop at the next vertex
+        # leave the last vertex along the outgoing direction (the arc's end tangent)
+        emit(vertices[-1], tans[b - 1], rad[b - 1], 0.0, "chord", 0.0)
+        done = b
+    for i in range(done, len(pts)):
+        emit(pts[i], tans[i], rad[i], curv[i], kinds[i], stop[i])
+    return (np.array(out[0]), np.array(out[1]), np.array(out[2]), np.array(out[3]), out[4], np.array(out[5]))
 
 
 def _sample_primitive(prim, forward: bool, spacing: float) -> _Piece:
@@ -274,7 +405,8 @@ def speed_profile(s: np.ndarray, cap: np.ndarray, accel: float) -> np.ndarray:
 def build_reference(network, route, *, cruise_speed: float = 0.3, bend_speed: float = 0.2, accel: float = 0.1,
                     lateral_accel: float = 0.05, return_speed: float | None = None, junction_stop: bool = True,
                     spacing: float = 0.01, end_inset: float | None = None, pad_to: int | None = None,
-                    turn_at_target: bool = False, hull_spheres=None, bend_crab_deg: float = 0.0) -> Reference:
+                    turn_at_target: bool = False, hull_spheres=None, bend_crab_deg: float = 0.0,
+                    bend_chords: int = 0, chord_lookahead: float = 0.4) -> Reference:
     """Dense out-and-back reference of ``route`` on ``network`` (module docstring).
 
     Speeds in m/s, ``accel`` and ``lateral_accel`` in m/s², ``spacing`` in m (≤ 1 cm by default).
@@ -288,9 +420,14 @@ def build_reference(network, route, *, cruise_speed: float = 0.3, bend_speed: fl
     ``hull_spheres`` = (centres (S, 3) body m, radii (S,)), the hull's contact spheres: in bends the
     reference moves inward by :func:`bend_shift`, where the rigid hull has its largest clearance;
     ``bend_crab_deg``: for a hull turned that much nose-in (0: tangent), see docs/mission.md.
+    ``bend_chords``: fly every bend as that many straight chords, stopping and turning in place at
+    each vertex (:func:`chord_bends`; the bend line shifted by :func:`chord_shift`); 0: follow the
+    arc. ``chord_lookahead`` (m): the line-of-sight lookahead on the chords (long: a chord is too
+    short to correct an offset by pointing the hull, and the pointing itself swings the ducts
+    towards the wall, docs/mission.md "Bends flown as chords").
     """
     for key, value in (("cruise_speed", cruise_speed), ("bend_speed", bend_speed), ("accel", accel),
-                       ("lateral_accel", lateral_accel), ("spacing", spacing)):
+                       ("lateral_accel", lateral_accel), ("spacing", spacing), ("chord_lookahead", chord_lookahead)):
         if not (np.isfinite(value) and value > 0):
             raise ValueError(f"build_reference: {key} = {value}: must be a finite number > 0")
     if return_speed is None:
@@ -311,8 +448,14 @@ def build_reference(network, route, *, cruise_speed: float = 0.3, bend_speed: fl
     if not (np.isfinite(bend_crab_deg) and 0.0 <= bend_crab_deg < 30.0):
         raise ValueError(f"build_reference: bend_crab_deg = {bend_crab_deg}: must be in [0, 30) degrees")
     crab = math.radians(bend_crab_deg)
-    legs = [(shift_bends(leg[0], leg[1], leg[3], leg[2], leg[4], hull_spheres, crab=crab),) + tuple(leg[1:])
-            for leg in legs]
+    if not (isinstance(bend_chords, (int, np.integer)) and 0 <= bend_chords <= 64):
+        raise ValueError(f"build_reference: bend_chords = {bend_chords!r}: must be an integer in 0 … 64 (0: follow the arc)")
+    if bend_chords and bend_crab_deg:
+        raise ValueError("build_reference: bend_chords and bend_crab_deg exclude each other (a hull flying chords does "
+                         "not crab)")
+    legs = [(shift_bends(leg[0], leg[1], leg[3], leg[2], leg[4], hull_spheres, crab=crab, n_chords=bend_chords),)
+            + tuple(leg[1:]) for leg in legs]
+    legs = [chord_bends(*leg, n_chords=bend_chords, spacing=spacing) for leg in legs]
     pts = np.concatenate([legs[0][0], legs[1][0]])
     tans = np.concatenate([legs[0][1], legs[1][1]])
     tans = tans / np.linalg.norm(tans, axis=1, keepdims=True)
@@ -331,7 +474,7 @@ def build_reference(network, route, *, cruise_speed: float = 0.3, bend_speed: fl
     cap = np.where(leg > 0, return_speed, cruise_speed)
     curve = curv > 0
     cap = np.where(curve, np.minimum(bend_speed, np.sqrt(lateral_accel / np.where(curve, curv, 1.0))), cap)
-    cap = np.where(np.array([k == "cone" for k in kinds]), np.minimum(cap, bend_speed), cap)
+    cap = np.where(np.array([k in ("cone", "chord") for k in kinds]), np.minimum(cap, bend_speed), cap)
     cap = np.where(stop > 0, 0.0, cap)
     cap[0] = 0.0
     speed = speed_profile(s, cap, accel)
@@ -352,8 +495,9 @@ def build_reference(network, route, *, cruise_speed: float = 0.3, bend_speed: fl
         return np.concatenate([a, tail])
 
     roll_axis = roll_axes(heading[:, None] * tans, leg)
+    lookahead = np.where(np.array([k == "chord" for k in kinds]), float(chord_lookahead), 0.0)
     return Reference(s=padded(s), position=padded(pts), tangent=padded(tans), heading_sign=padded(heading),
-                     roll_axis=padded(roll_axis),
+                     roll_axis=padded(roll_axis), lookahead=padded(lookahead),
                      speed=padded(speed, 0.0), radius=padded(rad), stop=padded(stop, 1.0), leg=padded(leg),
                      curvature=padded(curv), next_stop=np.concatenate([next_stop, n + np.arange(pad, dtype=np.int32)]),
                      n=np.asarray(n, np.int32), target_index=np.asarray(n_out - 1, np.int32),

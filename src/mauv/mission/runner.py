@@ -16,7 +16,8 @@ plant; nothing but the sensors reads the plant's state.
 U(1 − spread, 1 + spread) per axis (the controllers and estimators keep the nominal model).
 
 Duration. The scan length is static, so the run lasts :attr:`Mission.duration_s`: the reference's
-travel time (∫ ds / max(v, v_min)) plus a turn allowance per stop, times a margin. After
+travel time (∫ ds / max(v, v_min)) plus an allowance per stop (a fixed part and one in
+proportion to the angle turned there), times a margin. After
 ``guidance.done`` the vehicle holds its end point; the metrics use the log up to that moment.
 """
 
@@ -62,7 +63,8 @@ REFERENCE_TUNING: dict = {"lateral_accel": 0.01}
 GUIDANCE_RATE_HZ = 50.0
 #: Travel-time allowances of the duration estimate (module docstring).
 MIN_SPEED_M_S = 0.05
-TURN_ALLOWANCE_S = 12.0
+STOP_ALLOWANCE_S = 3.0
+TURN_ALLOWANCE_S_PER_RAD = 12.0 / math.pi
 DURATION_MARGIN = 1.3
 START_ALLOWANCE_S = 5.0
 
@@ -144,15 +146,19 @@ def turning_reach(design) -> float:
 
 
 def travel_time_estimate(reference) -> float:
-    """Seconds to fly ``reference`` at its speed profile (floored at :data:`MIN_SPEED_M_S`) plus
-    :data:`TURN_ALLOWANCE_S` per stop and :data:`START_ALLOWANCE_S`."""
+    """Seconds to fly ``reference`` at its speed profile (floored at :data:`MIN_SPEED_M_S`) plus, per
+    stop, :data:`STOP_ALLOWANCE_S` and :data:`TURN_ALLOWANCE_S_PER_RAD` times the angle the body x
+    axis turns there (12 s for a half turn), and :data:`START_ALLOWANCE_S`."""
     n = int(reference.n)
     s = np.asarray(reference.s)[:n]
     v = np.maximum(np.asarray(reference.speed)[:n], MIN_SPEED_M_S)
     ds = np.diff(s)
     travel = float(np.sum(ds / (0.5 * (v[1:] + v[:-1]))))
-    stops = int(np.sum(np.asarray(reference.stop)[:n] > 0.5))
-    return travel + TURN_ALLOWANCE_S * stops + START_ALLOWANCE_S
+    stops = np.flatnonzero(np.asarray(reference.stop)[:n - 1] > 0.5)
+    body_x = np.asarray(reference.heading_sign)[:n, None] * np.asarray(reference.tangent)[:n]
+    turn = np.arccos(np.clip(np.sum(body_x[stops] * body_x[stops + 1], axis=1), -1.0, 1.0))
+    return (travel + STOP_ALLOWANCE_S * (len(stops) + 1) + TURN_ALLOWANCE_S_PER_RAD * float(np.sum(turn))
+            + START_ALLOWANCE_S)
 
 
 def prepare_mission(
