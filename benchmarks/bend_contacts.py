@@ -1,12 +1,21 @@
 """Where and why a mission touches the wall (issue 5 diagnosis): reads a `mauv mission` run folder.
 
-Usage: .venv/bin/python benchmarks/bend_contacts.py RUN_FOLDER [--world lab]
+Usage: .venv/bin/python benchmarks/bend_contacts.py RUN_FOLDER [--world lab] [--design r1]
 Prints one JSON line: the contact episodes up to the end of the mission (``guidance.done``), per
 primitive (and per leg: out, back), with where on the hull they touch (body frame, mm) and, in the bends, how the hull
 sits: its *lead* — the angle of the body axis (taken along the direction of travel) from the pipe
 tangent at the body origin, towards the inside of the bend positive — and its offset from the
 centreline towards the inside of the bend (mm), over all bend samples and at the contacts, and
 which wall (inner or outer) the contacts in a bend touch.
+
+Force budget (``bends.force_budget``, N, means over the bend samples, components towards the bend
+centre): a hull moving at surge u on a path of curvature κ needs the lateral force m₁₁ u² κ
+(m₁₁ the surge mass with added mass: the m₁₁ u r term of the body-frame sway equation, Fossen
+2011 eq. 6.42 with M diagonal), supplied by the contact force, the in-pipe lateral force and the
+thrusters (logged), and by the hull's own sway hydrodynamics (damping and lift of the sideslip:
+the rest). ``steady_turn`` gives, from the design's model, the sideslip angle at which the hull's
+hydrodynamics alone would supply it in a steady turn of the bend's radius, at a few speeds
+(:func:`mauv.vehicle.maneuvering.steady_turn_sideslip`).
 
 Geometry for reading the numbers: a straight hull tangent to a bend of centreline radius R has
 its ends d²/(2R) outward of the arc (d = 107 mm, the duct tips of r1, in the lab's 240 mm bends:
@@ -18,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 from collections import Counter
 from pathlib import Path
 
@@ -25,6 +35,8 @@ import numpy as np
 import pyarrow.parquet as pq
 
 from mauv.core import quaternion as quat
+from mauv.vehicle.design import build_params, load_design
+from mauv.vehicle.maneuvering import steady_turn_sideslip
 from mauv.world.network import load_world
 
 
@@ -32,7 +44,20 @@ def _vec(cols, name, axes):
     return np.stack([cols[f"{name}.{a}"] for a in axes], axis=1)
 
 
-def analyse(run: Path, world: str = "lab") -> dict:
+def force_budget(cols, bend, inward, rot, m11: float) -> dict:
+    """Mean lateral forces (N, towards the bend centre) over the ``bend`` samples (module docstring)."""
+    u = cols["plant.velocity.u"]
+    kappa = np.linalg.norm(np.gradient(_vec(cols, "plant.tangent", "ned"), cols["plant.s"], axis=0), axis=1)
+    thrust = np.einsum("nij,nj->ni", rot, _vec(cols, "plant.wrench_thrusters", "xyz"))
+    parts = {"contact": _vec(cols, "plant.contact_force", "ned"), "in_pipe_lateral": _vec(cols, "plant.lateral_force", "ned"),
+             "thrusters": thrust}
+    budget = {"required": float(np.mean((m11 * u * u * kappa)[bend]))}
+    budget.update({k: float(np.mean(np.sum(v * inward, axis=1)[bend])) for k, v in parts.items()})
+    budget["hull_hydrodynamics_rest"] = budget["required"] - sum(budget[k] for k in parts)
+    return budget
+
+
+def analyse(run: Path, world: str = "lab", design: str = "r1") -> dict:
     table = pq.read_table(run / "log.parquet")
     cols = {n: table.column(n).to_numpy() for n in table.column_names}
     time = cols[table.column_names[0]]
@@ -84,9 +109,16 @@ def analyse(run: Path, world: str = "lab") -> dict:
                         "inward_offset_mm": stats(inward_mm[here]),
                         "inward_offset_mm_at_contacts": stats(inward_mm[on])})
         per_primitive[names[i]] = row
+    vp = build_params(load_design(design))
+    m11 = float(np.asarray(vp.m_rb)[0, 0] + np.asarray(vp.m_a)[0, 0])
+    radius = float(np.median([p.bend_radius for p in network.primitives if p.kind == "arc"]))
     return {"run": str(run), "mission_end_s": float(end), "contacts": int(len(starts)),
             "hull_x_mm_histogram": np.histogram(1e3 * point_b[:, 0], bins=[-200, -100, -50, 0, 50, 100, 200])[0].tolist(),
-            "bends": {"lead_deg": stats(lead[bend]), "inward_offset_mm": stats(inward_mm[bend])},
+            "bends": {"lead_deg": stats(lead[bend]), "inward_offset_mm": stats(inward_mm[bend]),
+                      "force_budget": force_budget(cols, bend, inward, rot, m11)},
+            "steady_turn": {"bend_radius_m": radius,
+                            "sideslip_deg": {f"{v:g} m/s": math.degrees(steady_turn_sideslip(vp, v, radius))
+                                             for v in (0.01, 0.05, 0.2)}},
             "per_primitive": per_primitive}
 
 
@@ -94,5 +126,6 @@ if __name__ == "__main__":
     ap = argparse.ArgumentParser()
     ap.add_argument("run", type=Path)
     ap.add_argument("--world", default="lab")
+    ap.add_argument("--design", default="r1")
     a = ap.parse_args()
-    print(json.dumps(analyse(a.run, a.world)))
+    print(json.dumps(analyse(a.run, a.world, a.design)))
