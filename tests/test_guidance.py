@@ -268,8 +268,8 @@ def test_progress_monotone_and_never_jumps_legs(step_fn):
     assert np.all(np.diff(progress) >= -1e-12)
 
 
-def test_turn_in_place_at_a_corner(step_fn):
-    # north 1 m to a corner, then east 1 m; the corner is two samples (in, out) and a stop
+def _corner_reference():
+    """North 1 m to a corner at (1, 0, 0), then east 1 m; the corner is two samples (in, out) and a stop."""
     a = np.stack([np.linspace(0, 1, 101), np.zeros(101), np.zeros(101)], 1)
     b = np.stack([np.ones(101), np.linspace(0, 1, 101), np.zeros(101)], 1)
     ey = np.array([0.0, 1.0, 0.0])
@@ -278,7 +278,11 @@ def test_turn_in_place_at_a_corner(step_fn):
     stop = np.zeros(202)
     stop[100] = stop[-1] = 1
     speed = np.where(stop > 0, 0.0, 0.2)
-    ref = _reference(pts, tans, np.ones(202), speed, stop, np.zeros(202), pad=10)
+    return _reference(pts, tans, np.ones(202), speed, stop, np.zeros(202), pad=10), ey
+
+
+def test_turn_in_place_at_a_corner(step_fn):
+    ref, ey = _corner_reference()
     params = _params(ref)
     state = BLOCK.init(params, None)
     corner = np.array([1.0, 0.0, 0.0])
@@ -300,14 +304,7 @@ def test_stop_dwell_holds_the_stop_point_before_turning(step_fn):
     """With stop_dwell = 0.5 s (25 periods at 50 Hz) the block arrives, holds the stop point with
     surge k_hold·d (no turn, attitude set-point still along the incoming direction) for 25 updates,
     then turns; an overshoot past the stop is backed up onto it meanwhile."""
-    a = np.stack([np.linspace(0, 1, 101), np.zeros(101), np.zeros(101)], 1)
-    b = np.stack([np.ones(101), np.linspace(0, 1, 101), np.zeros(101)], 1)
-    ey = np.array([0.0, 1.0, 0.0])
-    pts = np.concatenate([a, b])
-    tans = np.concatenate([np.tile(EX, (101, 1)), np.tile(ey, (101, 1))])
-    stop = np.zeros(202)
-    stop[100] = stop[-1] = 1
-    ref = _reference(pts, tans, np.ones(202), np.where(stop > 0, 0.0, 0.2), stop, np.zeros(202), pad=10)
+    ref, ey = _corner_reference()
     params = _params(ref, stop_dwell=0.5, hold_gain=1.0)
     state = BLOCK.init(params, None)
     corner = np.array([1.0, 0.0, 0.0])
