@@ -178,3 +178,54 @@ def test_connections_reference_sensor_and_attitude_blocks_only():
     assert sources == {"attitude", "imu", "telemetry", "depth", "position"}
     assert set(velocity_connections(position=None)) == {f"velocity.{n}" for n in MODEL_ONLY.inputs}
     assert set(velocity_connections()) == {f"velocity.{n}" for n in WITH_FIXES.inputs}
+
+
+def test_pipe_drag_model_matches_the_world_plants_steady_in_pipe_speed(truth, r1_params):
+    """In a 160 mm pipe the world plant (mauv.world.hydro.hydro_wrench, centred and aligned, still
+    water) settles at a slower surge speed than open water at the same rotor speeds; the estimator's
+    model with the PipeDragModel of that pipe has zero surge acceleration at exactly that speed
+    (brentq on the world's wrench), the open-water model does not."""
+    from mauv.estimation.velocity import PipeDragModel, model_acceleration
+    from mauv.vehicle.plant import PlantState, plant_derivative
+    from mauv.world.hydro import hydro_params, hydro_wrench
+
+    vp = r1_params
+    hp = hydro_params(0.12, 0.06, flow=False)
+    radius, q = 0.08, jnp.array([1.0, 0.0, 0.0, 0.0])
+    rotor = jnp.asarray(truth["rotor_speed"][-1])  # the rotors at THROTTLE, settled
+
+    def world_surge_accel(u):
+        nu = jnp.array([u, 0.0, 0.0, 0.0, 0.0, 0.0])
+        wrench, _ = hydro_wrench(hp, vp, q, nu, jnp.array([1.0, 0.0, 0.0]), radius, jnp.zeros(3), 0.0)
+        x = PlantState(position=jnp.zeros(3), attitude=q, velocity=nu, rotor_speed=rotor, charge=jnp.zeros(()))
+        deriv, _ = plant_derivative(vp, x, jnp.zeros_like(rotor), wrench)
+        return float(deriv.velocity[0])
+
+    u_pipe = brentq(world_surge_accel, 1e-3, 3.0, xtol=1e-12)
+    pipe = PipeDragModel(hydro=hp, radius=jnp.asarray(radius))
+    a_pipe = model_acceleration(vp, jnp.array([u_pipe, 0.0, 0.0]), jnp.zeros(3), q, rotor, pipe)
+    a_open = model_acceleration(vp, jnp.array([u_pipe, 0.0, 0.0]), jnp.zeros(3), q, rotor)
+    assert abs(float(a_pipe[0])) < 1e-9
+    assert float(a_open[0]) > 0.05  # open water: the same rotors would still accelerate the hull
+
+
+def test_a_fix_free_along_its_axis_does_not_pull_the_estimate_along_it(truth, r1_params):
+    """Fixes whose component along x (the direction of travel) is 0.5 m wrong after the first 2 s,
+    and that name x as their free axis: the estimator ignores that component — the x position and
+    the surge follow the model and the accelerometer (dead reckoning, helped by the y/z fixes: it
+    drifts less than with no fixes at all) — while y and z still follow the fixes. The same fixes
+    taken as full fixes drag the x estimate onto the wrong 0.5 m."""
+    t, inputs = _sensor_inputs(truth, seed=3)
+    inputs = dict(inputs, position=inputs["position"] + np.where(t[:, None] > 2.0, [0.5, 0.0, 0.0], 0.0),
+                  position_axis=np.tile([1.0, 0.0, 0.0], (N, 1)))
+    p = _params(r1_params)
+    free = _run(VelocityEstimator("velocity", use_position=True, position_free_axis=True), p, inputs, t)
+    full = _run(WITH_FIXES, p, inputs, t)
+    none = _run(MODEL_ONLY, p, inputs, t)
+    late = slice(N // 2, None)
+    x_true = truth["position"][late, 0]
+    free_err = np.max(np.abs(free["position"][late, 0] - x_true))
+    assert free_err < 0.4 and free_err < 0.5 * np.max(np.abs(none["position"][late, 0] - x_true))
+    assert np.mean(full["position"][late, 0] - x_true) > 0.45
+    assert np.max(np.abs(free["position"][late, 1:] - truth["position"][late, 1:])) < 2.5 * FIX_NOISE
+    assert np.sqrt(np.mean((free["velocity"][late, 0] - truth["velocity"][late, 0]) ** 2)) < 0.07

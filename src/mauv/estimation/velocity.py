@@ -28,7 +28,11 @@ Measurements (Joseph-form updates, :func:`mauv.estimation.attitude._kalman`):
   with σ_tilt the attitude EKF's roll/pitch 1σ (the gravity leak of a tilt error);
 - depth (when its count changes): z = depth, h = p_z + (R(q̂) r_d)_z;
 - position fix (when its count changes): the fix was measured at ``stamp``, t − stamp earlier
-  (latency), so h = p − R(q̂) ν₁ (t − stamp), H = [−R(q̂)(t − stamp), 0, 0, I].
+  (latency), so h = p − R(q̂) ν₁ (t − stamp), H = [−R(q̂)(t − stamp), 0, 0, I]. A fix that carries
+  no information along one direction (``position_free_axis``: the structured-light pipe fix
+  measures the radial offset, not the position along the pipe, and names that axis a) gets the
+  covariance σ²(I − aaᵀ) + σ_free² aaᵀ with σ_free = :data:`FREE_AXIS_STD_M`, so it updates
+  nothing along a; a zero axis means a full fix.
 
 Observability. Position fixes make ν₁ observable (p integrates R ν₁) and, with them, b and d.
 Without fixes the accelerometer only sees ν̇₁ + ω×ν₁ + b: a constant velocity error is invisible
@@ -59,6 +63,7 @@ from mauv.core.pytree import pytree_dataclass
 from mauv.estimation.attitude import _kalman, covariance_fault, describe_covariance_fault
 from mauv.vehicle.params import VehicleParams
 from mauv.vehicle.plant import PlantState, plant_derivative
+from mauv.world.hydro import aligned_drag_wrench
 
 Array = Any
 
@@ -71,6 +76,8 @@ ERROR_STATES = (
     "p_n (north position, m)", "p_e (east position, m)", "p_d (down position, m)",
 )
 _INPUT_NAMES = ("accel", "rotor_speed", "depth", "position", "attitude")
+#: 1σ (m) given to a position fix along the axis it does not measure (``position_free_axis``).
+FREE_AXIS_STD_M = 1e3
 _V, _D, _B, _P = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)
 
 
@@ -83,7 +90,8 @@ class VelocityEstimatorParams:
     turn-on 1σ), ``depth_lever_arm`` (3, m), ``depth_noise`` (m, 1σ), ``position_noise`` (m, 1σ).
     Tuning: ``model_noise`` (m/s²/√Hz, white error of ν̇₁), ``disturbance_std`` (m/s², σ_d),
     ``disturbance_tau`` (s, τ_d), ``accel_floor`` (m/s²), initial 1σ ``velocity_std0`` (m/s) and
-    ``position_std0`` (m).
+    ``position_std0`` (m). ``pipe``: an optional :class:`PipeDragModel` — the vehicle flies in a
+    pipe, whose blockage drag the model then includes (None: open water).
     """
 
     vehicle: VehicleParams
@@ -103,6 +111,18 @@ class VelocityEstimatorParams:
     accel_floor: Array
     velocity_std0: Array
     position_std0: Array
+    pipe: Any = None
+
+
+@pytree_dataclass
+class PipeDragModel:
+    """The pipe an estimator knows it flies in: ``hydro`` the world's
+    :class:`~mauv.world.hydro.HydroParams` and ``radius`` (m) the pipe's inner radius. The model's
+    acceleration then includes :func:`mauv.world.hydro.aligned_drag_wrench` (the hull centred and
+    aligned: the estimator does not know its pose in the pipe well enough for the lateral terms)."""
+
+    hydro: Any
+    radius: Array
 
 
 @dataclass(frozen=True)
@@ -198,9 +218,10 @@ def suite_velocity_params(suite, vehicle: VehicleParams, tuning: VelocityTuning 
     )
 
 
-def model_acceleration(vp: VehicleParams, velocity, rates, attitude, rotor_speed):
-    """Linear rows of ν̇ = M⁻¹(τ_thr + τ_lift − Cν − Dν − g(q)) at ν = [velocity, rates] (body, m/s²),
-    from :func:`mauv.vehicle.plant.plant_derivative` with the measured rotor speeds (thesis eq. 5.40)."""
+def model_acceleration(vp: VehicleParams, velocity, rates, attitude, rotor_speed, pipe: PipeDragModel | None = None):
+    """Linear rows of ν̇ = M⁻¹(τ_thr + τ_lift − Cν − Dν − g(q) + τ_pipe) at ν = [velocity, rates]
+    (body, m/s²), from :func:`mauv.vehicle.plant.plant_derivative` with the measured rotor speeds
+    (thesis eq. 5.40); τ_pipe the blockage drag of ``pipe`` (:class:`PipeDragModel`; None: 0)."""
     x = PlantState(
         position=jnp.zeros(3),
         attitude=attitude,
@@ -208,7 +229,8 @@ def model_acceleration(vp: VehicleParams, velocity, rates, attitude, rotor_speed
         rotor_speed=rotor_speed,
         charge=jnp.zeros(()),
     )
-    deriv, _ = plant_derivative(vp, x, jnp.zeros_like(rotor_speed), jnp.zeros(6))
+    wrench = jnp.zeros(6) if pipe is None else aligned_drag_wrench(pipe.hydro, vp, velocity, pipe.radius)
+    deriv, _ = plant_derivative(vp, x, jnp.zeros_like(rotor_speed), wrench)
     return deriv.velocity[:3]
 
 
@@ -233,12 +255,14 @@ class VelocityEstimator(Block):
     Inputs: from the attitude EKF ``attitude`` (4), ``rates`` (3), ``attitude_std`` (3); from the IMU
     ``accel`` (3, sensor frame), ``imu_count``; from telemetry ``rotor_speed`` (n); and, if the
     static flags ``use_depth`` / ``use_position`` are set, ``depth``, ``depth_count`` and
-    ``position`` (3), ``position_count``, ``position_stamp``.
+    ``position`` (3), ``position_count``, ``position_stamp``; with ``position_free_axis`` also
+    ``position_axis`` (3, NED: the direction the fix does not measure, module docstring).
     """
 
     rate_hz: float | None = 250.0
     use_depth: bool = True
     use_position: bool = True
+    position_free_axis: bool = False
     output_labels: dict = field(
         default_factory=lambda: {
             "velocity": ("u", "v", "w"), "velocity_std": ("u", "v", "w"),
@@ -257,6 +281,8 @@ class VelocityEstimator(Block):
             names += ("depth", "depth_count")
         if self.use_position:
             names += ("position", "position_count", "position_stamp")
+            if self.position_free_axis:
+                names += ("position_axis",)
         return names
 
     def init(self, params: VelocityEstimatorParams, key) -> VelocityEstimatorState:
@@ -296,7 +322,7 @@ class VelocityEstimator(Block):
         rot = quat.rotation_matrix(q)
 
         # --- prediction over one IMU period
-        a_fn = lambda v: model_acceleration(p.vehicle, v, omega, q, rotor)  # noqa: E731
+        a_fn = lambda v: model_acceleration(p.vehicle, v, omega, q, rotor, p.pipe)  # noqa: E731
         jac, a_m = jax.jacfwd(lambda v: (a_fn(v), a_fn(v)), has_aux=True)(nu)
         decay = jnp.exp(-dt / p.disturbance_tau)
         x_pred = jnp.concatenate([
@@ -367,7 +393,13 @@ class VelocityEstimator(Block):
             x = jnp.where(first, x.at[_P].set(fix + rot @ x[_V] * lag), x)
             h_pos = jnp.concatenate([-rot * lag, z3, z3, eye3], axis=1)
             y = fix - (x[_P] - rot @ x[_V] * lag)
-            dx, cov_u, _, ok = _kalman(cov, h_pos, eye3 * p.position_noise**2, y)
+            r_pos = eye3 * p.position_noise**2
+            if self.position_free_axis:
+                axis = jnp.where(jnp.all(jnp.isfinite(inputs["position_axis"])), inputs["position_axis"], 0.0)
+                norm = jnp.linalg.norm(axis)
+                axis = jnp.where(norm > 0.5, axis / jnp.where(norm > 0.5, norm, 1.0), 0.0)
+                r_pos = r_pos + (FREE_AXIS_STD_M**2 - p.position_noise**2) * jnp.outer(axis, axis)
+            dx, cov_u, _, ok = _kalman(cov, h_pos, r_pos, y)
             use = new_fix & fix_ok & ok
             x = jnp.where(use, x + dx, x)
             cov = jnp.where(use, cov_u, cov)
@@ -417,9 +449,11 @@ def velocity_connections(
     telemetry: str = "telemetry",
     depth: str | None = "depth",
     position: str | None = "position",
+    position_axis: str | None = None,
 ) -> dict[str, str]:
     """Connections of a :class:`VelocityEstimator` named ``name`` (``depth``/``position`` None: not
-    used; build the block with ``use_depth``/``use_position`` to match)."""
+    used; build the block with ``use_depth``/``use_position`` to match; ``position_axis``: the
+    output that names the fix's unmeasured axis, for a block built with ``position_free_axis``)."""
     c = {
         f"{name}.attitude": f"{attitude}.attitude",
         f"{name}.rates": f"{attitude}.rates",
@@ -436,4 +470,6 @@ def velocity_connections(
             f"{name}.position_count": f"{position}.count",
             f"{name}.position_stamp": f"{position}.stamp",
         }
+        if position_axis is not None:
+            c[f"{name}.position_axis"] = position_axis
     return c

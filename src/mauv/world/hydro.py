@@ -235,3 +235,16 @@ def hydro_wrench(hp: HydroParams, vp, attitude, nu, tangent, radius, offset_vect
         "lateral_force": hp.in_pipe * (lateral_ned + aug_ned - xp.sum(aug_ned * tangent) * tangent),
     }
     return tau_flow + tau_pipe, info
+
+
+def aligned_drag_wrench(hp: HydroParams, vp, velocity, pipe_radius):
+    """Body wrench (6,) of the blockage drag augmentation for a hull centred in and aligned with a
+    straight still-water pipe of radius R: (f(β₀, u) − 1)·(−D₁(ν₁)ν₁), β₀ the blockage at ψ = 0 —
+    :func:`hydro_wrench`'s axial term at e = 0, ψ = 0 without flow (its lateral forces vanish
+    there). For an estimator that knows the pipe but not the hull's pose in it; ``velocity`` ν₁ (3,
+    body m/s). Zero where ``hp.in_pipe`` is 0."""
+    xp = namespace(hp, velocity)
+    beta = blockage_ratio(hp.hull_a, hp.hull_b, 1.0, pipe_radius)
+    f = drag_factor(hp, beta, velocity[0])
+    aug = (f - 1.0) * -damping_force(vp.d_lin[:3], vp.d_quad[:3], velocity)
+    return hp.in_pipe * xp.concatenate([aug, xp.zeros(3, dtype=aug.dtype)])
