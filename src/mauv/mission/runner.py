@@ -109,16 +109,22 @@ def _with_structured_light(system, params, network, p0):
     """The SITL system with its position sensor replaced by the structured-light fix of
     :data:`PERCEPTION_RIG` (same block name and outputs; the velocity estimator's weight was set
     by the suite above). The fix reads the true pose to synthesise its camera frame (like every
-    sensor) and the ESTIMATES (``nav.position``, ``ekf.attitude``) to turn it into a NED fix."""
+    sensor) and the ESTIMATES (``nav.position``, ``ekf.attitude``) to turn it into a NED fix; the
+    velocity estimator takes it as a fix free along the pipe (``position_free_axis``, the fix's
+    ``map_axis``)."""
     from mauv.perception.rig import load_rig
     from mauv.perception.sensor import StructuredLightFix, structured_light_params
     from mauv.sim.system import System
 
     fix = StructuredLightFix("position")
-    blocks = [fix if b.name == "position" else b for b in system.blocks]
+    # the fix measures the radial offset only: the estimator must not read its along-pipe component
+    # (a copy of its own estimate) as a measurement
+    blocks = [fix if b.name == "position" else dataclasses.replace(b, position_free_axis=True) if b.name == "nav" else b
+              for b in system.blocks]
     connections = {k: v for k, v in system.connections.items() if not k.startswith("position.")}
     connections.update({"position.position": "plant.position", "position.attitude": "plant.attitude",
-                        "position.estimate_position": "nav.position", "position.estimate_attitude": "ekf.attitude"})
+                        "position.estimate_position": "nav.position", "position.estimate_attitude": "ekf.attitude",
+                        "nav.position_axis": "position.map_axis"})
     params = {**params, "position": structured_light_params(load_rig(PERCEPTION_RIG), network.geometry,
                                                             start_position=p0)}
     return System(blocks, connections, system.base_dt), params
@@ -194,6 +200,8 @@ def prepare_mission(
     from mauv.control.config import load_controller
     from mauv.control.guidance import GuidanceBlock, guidance_params
     from mauv.mission.planner import MissionPlanningError, can_turn_in_place, plan_route
+    from mauv.core.pytree import replace
+    from mauv.estimation.velocity import PipeDragModel
     from mauv.mission.reference import build_reference, start_pose
     from mauv.sensors.suite import load_suite
     from mauv.sim import sitl
@@ -240,6 +248,11 @@ def prepare_mission(
                               **{**GUIDANCE_TUNING, **(guidance_options or {})})
     system, params = sitl.sitl_system(vp, sensors, ctrl, controller, plant=plant, plant_params=plant_params,
                                       guidance=guidance, guidance_params=gparams)
+    # the velocity estimator knows it flies in a pipe: its model gets the blockage drag of the
+    # route's (median) pipe radius for a centred, aligned hull (chambers and branches differ)
+    pipe = PipeDragModel(hydro=plant_params.world.hydro, radius=np.asarray(float(np.median(np.asarray(reference.radius)[
+        :int(reference.n)]))))
+    params = {**params, "nav": replace(params["nav"], pipe=pipe)}
     if localisation == "perception":
         system, params = _with_structured_light(system, params, network, p0)
     assert not sitl.controller_inputs_from_plant(system), "a controller or estimator reads the plant's state"
