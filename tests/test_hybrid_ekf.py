@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -191,3 +193,49 @@ def test_nees_of_gaussian_errors_is_chi_square():
     e = rng.multivariate_normal(np.zeros(3), p, size=4000)
     values = jax.vmap(lambda err: ekf.nees(err, jnp.asarray(p)))(jnp.asarray(e))
     assert abs(float(values.mean()) - 3.0) < 4 * np.sqrt(2 * 3 / 4000)
+
+
+def test_inert_components_give_the_same_jacobians():
+    """``active`` (the error components f depends on) changes only the work, not A or L."""
+    model = ekf.HybridModel(f=lambda x, u, w, t: jnp.array([x[1], -jnp.sin(x[0]) + w[0], w[1]]), n_state=3,
+                            n_error=3, n_noise=2)
+    x = jnp.array([0.4, -0.2, 3.0])
+    a_full, l_full = ekf.error_jacobians(model, x, 0.0, 0.0)
+    a, l = ekf.error_jacobians(dataclasses.replace(model, active=(0, 1)), x, 0.0, 0.0)
+    np.testing.assert_array_equal(a, a_full)
+    np.testing.assert_array_equal(l, l_full)
+    assert np.all(np.asarray(a)[:, 2] == 0.0)
+
+
+def test_consider_update_is_the_schmidt_kalman_filter():
+    """Schmidt-Kalman ("consider") update against independent facts, for y = H [x; c] + m:
+
+    * the consider state c keeps its value and its variance;
+    * the estimated states get the optimal gain, so their posterior covariance equals the full
+      Kalman filter's (Zanetti & D'Souza 2013);
+    * P⁺ is the true covariance of the errors: Monte-Carlo over draws from the prior.
+    """
+    rng = np.random.default_rng(2)
+    p = np.array([[1.0, 0.2, 0.3], [0.2, 0.5, -0.1], [0.3, -0.1, 0.8]])
+    hmat = np.array([[1.0, 0.0, 1.0], [0.3, 1.0, -0.5]])
+    r = np.diag([0.2, 0.1])
+    model = ekf.HybridModel(f=lambda x, u, w, t: jnp.zeros(3), n_state=3, n_error=3, n_noise=1)
+    h = lambda x, u, m: jnp.asarray(hmat) @ x + m  # noqa: E731
+    consider = np.array([False, False, True])
+    x0 = jnp.array([0.1, -0.3, 0.7])
+    y = jnp.array([0.4, 0.2])
+    x1, p1, info = ekf.update(model, h, x0, jnp.asarray(p), y, jnp.asarray(r), consider=consider)
+    assert float(x1[2]) == 0.7 and float(p1[2, 2]) == pytest.approx(0.8, abs=1e-15)
+    _, p_opt, _ = ekf.update(model, h, x0, jnp.asarray(p), y, jnp.asarray(r))
+    np.testing.assert_allclose(p1[:2, :2], p_opt[:2, :2], rtol=1e-12)
+    assert np.all(np.diag(np.asarray(p1))[:2] >= np.diag(np.asarray(p_opt))[:2] - 1e-15)
+    # Monte-Carlo: truths from the prior, measurements, the same (linear) update
+    n = 40000
+    truth = rng.multivariate_normal(np.zeros(3), p, size=n)
+    meas = truth @ hmat.T + rng.multivariate_normal(np.zeros(2), r, size=n)
+    k = np.asarray(info["k"])
+    est = meas @ k.T  # prior mean 0
+    err = truth - est
+    cov = err.T @ err / n
+    sd = np.sqrt(np.outer(np.diag(p1), np.diag(p1)))
+    assert np.max(np.abs(cov - np.asarray(p1)) / sd) < 5.0 * np.sqrt(2.0 / n)

@@ -14,7 +14,9 @@ from mauv.core import quaternion as quat
 from mauv.estimation import hybrid_ekf as ekf
 from mauv.estimation.excitation import excitation_schedule, needs_doublets
 from mauv.estimation.online import build_setup, run_batch, run_single
-from mauv.estimation.parameters import PARAMETERS, VehicleFilter, params_with, true_parameters
+from mauv.estimation.parameters import (
+    N_BASE_ERROR, N_IMU_ERROR, OFF_DIAGONAL, PARAMETERS, VehicleFilter, params_with, true_parameters,
+)
 from mauv.sensors.suite import load_suite
 from mauv.sim.runner import SimulationDiverged, simulate
 from mauv.sim.scenario import ScheduleBlock
@@ -44,7 +46,7 @@ def test_filter_model_at_the_truth_is_the_plant(r1_params):
     q = quat.from_euler(0.1, -0.2, 0.7)
     nu = jnp.array([0.8, 0.05, -0.03, 0.1, -0.2, 0.3])
     omega = jnp.array([600.0, 550.0, -300.0, 700.0])
-    x = filt.join(jnp.array([1.0, 2.0, 3.0]), q, nu, jnp.zeros(9), omega, jnp.asarray(true_parameters(r1_params, ACCEPT)))
+    x = filt.join(jnp.array([1.0, 2.0, 3.0]), q, nu, jnp.zeros(N_IMU_ERROR), omega, jnp.asarray(true_parameters(r1_params, ACCEPT)))
     _, _, nu_dot = filt.vehicle_derivative(r1_params, x)
     throttle = jnp.array([0.6, -0.2, 0.0, 0.9])
     state = dataclasses.replace(rest_state(r1_params, attitude=q, velocity=nu), rotor_speed=omega)
@@ -62,7 +64,7 @@ def test_error_state_jacobian_matches_finite_differences(r1_params):
     model = filt.hybrid_model(r1_params)
     phi = jnp.asarray(true_parameters(r1_params, filt.names))
     x = filt.join(jnp.zeros(3), quat.from_euler(0.2, 0.1, -0.4), jnp.array([0.9, 0.02, 0.01, 0.05, 0.1, -0.2]),
-                  jnp.zeros(9), jnp.full(4, 650.0), phi)
+                  jnp.zeros(N_IMU_ERROR), jnp.full(4, 650.0), phi)
     u = jnp.array([0.7, 0.7, 0.6, 0.8, 8.2])  # throttles, bus voltage
     a, _ = ekf.error_jacobians(model, x, u, 0.0)
     h = 1e-6
@@ -72,10 +74,55 @@ def test_error_state_jacobian_matches_finite_differences(r1_params):
         xt = filt.retract(x, dx)
         return (filt.local(x + h * f(x), xt + h * f(xt)) - filt.local(x, xt)) / h
 
-    scale = jnp.asarray(np.r_[np.full(21, 1e-5), np.full(4, 1e-3), 1e-5 * np.abs(np.asarray(phi)) + 1e-9])
+    scale = jnp.asarray(np.r_[np.full(N_BASE_ERROR, 1e-5), np.full(4, 1e-3), 1e-5 * np.abs(np.asarray(phi)) + 1e-9])
     fd = np.stack([(rate(s * e) - rate(-s * e)) / (2 * s) for s, e in zip(scale, jnp.eye(filt.n_error))], 1)
     row_scale = np.abs(np.asarray(a)).max(axis=1, keepdims=True) + 1e-12
     assert np.max(np.abs(np.asarray(a) - fd) / row_scale) < 2e-3
+    # the IMU error states do not enter the dynamics: A differentiated along the others only is
+    # the full Jacobian (checked against the finite differences over every direction above)
+    assert np.all(fd[:, 12:N_BASE_ERROR] == 0.0) and filt.dynamic_indices == tuple(
+        i for i in range(filt.n_error) if not 12 <= i < N_BASE_ERROR)
+
+
+def test_imu_model_is_the_sensor_triad_model(r1_params, consumer):
+    """The filter's IMU measurement with biases b, scale s and cross-axis m equals the sensor room's
+    own noise-free sample (I + S)(I + M)·truth + b (:func:`mauv.sensors.noise.triad_measure`)."""
+    from mauv.sensors.imu import true_imu
+    from mauv.sensors.noise import TriadState, triad_measure
+
+    imu = consumer.imu.params()
+    quiet = {name: dataclasses.replace(getattr(imu, name), noise_density=0.0, bias_walk=0.0, lsb=0.0, full_scale=0.0)
+             for name in ("gyro", "accel")}
+    rng = np.random.default_rng(4)
+    filt = VehicleFilter(ACCEPT, r1_params.n_thrusters)
+    q = quat.from_euler(0.2, -0.3, 1.1)
+    nu = jnp.array([0.9, 0.05, -0.02, 0.2, -0.4, 0.3])
+    omega = jnp.array([700.0, 650.0, 600.0, 720.0])
+    err = {k: rng.normal(0.0, 0.03, 3) for k in ("bg", "ba", "sa", "sg")}
+    mg, ma = rng.normal(0.0, 0.02, 6), rng.normal(0.0, 0.02, 6)
+    imu_state = np.r_[err["bg"], err["ba"], err["sa"], err["sg"], mg, ma]
+    x = filt.join(jnp.zeros(3), q, nu, jnp.asarray(imu_state), omega, jnp.asarray(true_parameters(r1_params, ACCEPT)))
+    h = filt.imu_measurement(r1_params, imu, x, None, jnp.zeros(6))
+    _, _, nu_dot = filt.vehicle_derivative(r1_params, x)
+    g_true, a_true = true_imu(imu, nu, nu_dot, q)
+
+    def matrix(s, m):
+        off = np.zeros((3, 3))
+        off[OFF_DIAGONAL] = m
+        return (np.eye(3) + np.diag(s)) @ (np.eye(3) + off)
+
+    key = jax.random.PRNGKey(0)
+    _, gyro = triad_measure(quiet["gyro"], TriadState(bias=err["bg"], matrix=matrix(err["sg"], mg)), key, g_true, 250.0)
+    _, accel = triad_measure(quiet["accel"], TriadState(bias=err["ba"], matrix=matrix(err["sa"], ma)), key, a_true, 250.0)
+    np.testing.assert_allclose(h, np.r_[gyro, accel], rtol=1e-12, atol=1e-12)
+    # as Schmidt consider states (the alternative to estimating them): the gyro scale and both
+    # cross-axis parts
+    schmidt = VehicleFilter(ACCEPT, r1_params.n_thrusters, triad_errors="consider")
+    assert [schmidt.error_names[i] for i in np.flatnonzero(schmidt.consider_mask)][::5] == [
+        "gyro_scale_x", "gyro_cross_yx", "accel_cross_xz"]
+    assert not VehicleFilter(ACCEPT, r1_params.n_thrusters, triad_errors="estimate").consider_mask.any()
+    with pytest.raises(ValueError, match="triad_errors: got 'white': allowed consider, estimate"):
+        VehicleFilter(ACCEPT, r1_params.n_thrusters, triad_errors="white")
 
 
 def test_excitation_keeps_r1_stable(r1_params):

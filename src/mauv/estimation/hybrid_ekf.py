@@ -24,6 +24,20 @@ prints the last term as K M R M [ᵀ] Kᵀ with a garbled transpose), then the e
 P⁺ ← G P⁺ Gᵀ with G = ∂[(x̂⁻ ⊞ (δx + ε)) ⊟ x̂⁺]/∂ε (identity for a Euclidean state; for an
 attitude it is the I − ½[δθ]× of the multiplicative EKF, Markley & Crassidis 2014 §6.2).
 
+Consider states (Schmidt–Kalman filter; S. F. Schmidt 1966; Zanetti & D'Souza, "Recursive
+implementations of the Schmidt-Kalman 'consider' filter", J. Astronaut. Sci. 60, 2013). Error
+components flagged in ``consider`` are carried in P (their variance and cross-covariances) but never
+corrected: their rows of K are set to zero, K_c = 0, and the Joseph form — valid for *any* gain —
+keeps P the true covariance of the errors for that suboptimal gain. The estimated rows keep the
+optimal gain K_e = (P_ee H_eᵀ + P_ec H_cᵀ) S⁻¹, so a constant but unknown error (an instrument
+misalignment, say) widens the estimated states' covariance where it matters instead of being
+either ignored (over-confidence) or estimated through a weakly observable bilinear term (drift).
+
+Inert components. ``HybridModel.active`` may list the error components that ``f`` depends on;
+for the others ∂f/∂δx = 0 exactly (e.g. sensor calibration states, which enter only h), so A is
+differentiated along the active directions only and its other columns are zero — the same A with
+fewer forward-mode tangents.
+
 Health. :func:`covariance_fault` checks a covariance for non-finite entries, asymmetry and loss of
 positive-definiteness and names the offending error-state component, so a filter can stop with
 a diagnosis instead of producing NaNs.
@@ -71,7 +85,9 @@ class HybridModel:
     """A continuous plant for :func:`propagate`: ``f(x, u, w, t) -> ẋ`` (ambient, ``n_state``).
 
     ``n_error`` error-state and ``n_noise`` process-noise dimensions; ``retract``, ``local`` and
-    ``project`` as in the module docstring (defaults: Euclidean). Hashable, so it can be static.
+    ``project`` as in the module docstring (defaults: Euclidean). ``active``: indices of the error
+    components that ``f`` depends on (None = all); the others must not enter ``f`` (their columns of
+    A are zero; their own rates may still depend on the noise w). Hashable, so it can be static.
     """
 
     f: Callable
@@ -81,16 +97,25 @@ class HybridModel:
     retract: Callable = _euclidean_retract
     local: Callable = _euclidean_local
     project: Callable = _identity
+    active: tuple[int, ...] | None = None
 
 
 def error_jacobians(model: HybridModel, x, u, t):
-    """(A, L) of the error dynamics at x̂ = ``x`` (module docstring), by forward-mode autodiff."""
+    """(A, L) of the error dynamics at x̂ = ``x`` (module docstring), by forward-mode autodiff.
+
+    With ``model.active`` set, A is differentiated along those error directions only and its other
+    columns are zero (see "Inert components" in the module docstring).
+    """
     dtype = x.dtype
-    zero_dx = jnp.zeros(model.n_error, dtype)
+    active = None if model.active is None else jnp.asarray(model.active, int)
+    n_dir = model.n_error if active is None else len(model.active)
+    zero_dx = jnp.zeros(n_dir, dtype)
     zero_w = jnp.zeros(model.n_noise, dtype)
     f_hat = model.f(x, u, zero_w, t)
 
-    def error_rate(dx, w):
+    def error_rate(dx_dir, w):
+        dx = dx_dir if active is None else jnp.zeros(model.n_error, dtype).at[active].set(dx_dir)
+
         def error_after(s):
             xt = model.retract(x, dx)
             return model.local(x + s * f_hat, xt + s * model.f(xt, u, w, t))
@@ -98,6 +123,8 @@ def error_jacobians(model: HybridModel, x, u, t):
         return jax.jvp(error_after, (jnp.asarray(0.0, dtype),), (jnp.asarray(1.0, dtype),))[1]
 
     a, l = jax.jacfwd(error_rate, argnums=(0, 1))(zero_dx, zero_w)
+    if active is not None:
+        a = jnp.zeros((model.n_error, model.n_error), dtype).at[:, active].set(a)
     return a, l
 
 
@@ -139,7 +166,8 @@ def measurement_jacobians(model: HybridModel, h: Callable, x, u, n_noise: int):
 
 
 def update(
-    model: HybridModel, h: Callable, x, p, y, r, u=None, valid=True, residual: Callable | None = None, mask=None
+    model: HybridModel, h: Callable, x, p, y, r, u=None, valid=True, residual: Callable | None = None, mask=None,
+    consider=None,
 ):
     """Measurement update in Joseph form (Algorithm 1), skipped where ``valid`` is false.
 
@@ -147,7 +175,9 @@ def update(
     to ``y − ŷ``. ``mask`` (bool per component of y, default all) drops components: their rows of
     H and M and their innovation are zeroed and S gets 1 on their diagonal, so K has zero columns
     for them and the update equals the update with the kept components alone (several sensors of
-    different rates can share one stacked update). Returns ``(x̂⁺, P⁺, info)`` where ``info``
+    different rates can share one stacked update). ``consider`` (bool per error component, default
+    none) marks Schmidt consider states: their rows of K are zero, so they keep their nominal value
+    while the Joseph form carries their covariance and cross-covariances (module docstring). Returns ``(x̂⁺, P⁺, info)`` where ``info``
     has the innovation ``nu``, its covariance ``s``, the gain ``k`` and the normalised
     innovation squared ``nis`` = νᵀ S⁻¹ ν.
     """
@@ -165,6 +195,8 @@ def update(
         s = s + jnp.diag(jnp.where(keep, 0.0, 1.0))
     chol = jnp.linalg.cholesky(s)
     k = cho_solve((chol, True), hm @ p).T  # K = P Hᵀ S⁻¹ (S, P symmetric)
+    if consider is not None:
+        k = jnp.where(jnp.asarray(consider, bool)[:, None], 0.0, k)  # Schmidt: K_c = 0
     dx = k @ nu
     x_plus = model.retract(x, dx)
     ikh = jnp.eye(model.n_error, dtype=p.dtype) - k @ hm

@@ -39,7 +39,9 @@ from mauv.core.block import Block
 from mauv.core.pytree import pytree_dataclass, replace
 from mauv.estimation import hybrid_ekf as ekf
 from mauv.estimation.excitation import excitation_schedule
-from mauv.estimation.parameters import VehicleFilter, open_circuit_voltage_from_bus, prior_std, true_parameters
+from mauv.estimation.parameters import (
+    N_IMU_ERROR, VehicleFilter, open_circuit_voltage_from_bus, prior_std, true_parameters,
+)
 from mauv.sensors.suite import SensorSuite, sensor_blocks
 from mauv.sim.runner import SimResult, simulate, simulate_batch
 from mauv.sim.scenario import ScheduleBlock
@@ -73,37 +75,46 @@ class Tuning:
     """Filter tuning that the sensor datasheets do not give (SI units).
 
     ``accel_psd`` / ``angular_psd``: white acceleration noise on ν̇ (model error), (m/s²)²/Hz and
-    (rad/s²)²/Hz. ``accel_extra_std``: added to the accelerometer's per-sample σ for its
-    unmodelled scale/cross-axis errors and the model-error acceleration (m/s²).
+    (rad/s²)²/Hz. ``accel_extra_std``: added to the accelerometer's per-sample σ for the
+    model-error acceleration (m/s²).
     ``voltage_hold_std``: 1σ per telemetry period of the OCV held between telemetry samples (V),
     beyond the telemetry voltage noise (the OCV itself drifts only with the charge drawn); enters
     ω̇ through ∂ω_sp/∂OCV as a white voltage noise of PSD σ²/f_tel. (Holding the bus voltage
     instead of the OCV would be off by 0.02 V rms and 0.27 V at most over a 20 ms period on the
     excitation manoeuvre — the load sag — and biased Φ.) ``rotor_psd``: white rotor-model error on
-    ω̇, (rad/s²)²/Hz. ``parameter_walk``: random walk of Φ per √s as a
-    fraction of its prior σ (parameter ageing against over-confidence from unmodelled correlated
-    errors; 0 = constant parameters).
-    ``scale_walk``: random walk of the IMU scale factors (1/√s). ``cross_axis_factor``: multiplies
-    the datasheet cross-axis variance used as state-dependent IMU noise. ``gyro_correlation_s``:
-    correlation time T_c of the unestimated gyro scale/cross-axis error s·ω (a constant s times a
-    rate that changes on the manoeuvre's time scale, not white): its white-equivalent per-sample
-    variance is the low-frequency PSD 2σ²T_c times the IMU rate (Bar-Shalom et al. 2001 §1.4:
-    a first-order Gauss-Markov process of variance σ², PSD 2σ²T_c at low frequency), so the gyro's
-    datasheet scale/cross-axis variance is multiplied by max(1, 2·T_c·f_imu).
+    ω̇, (rad/s²)²/Hz, COMMON to all rotors (fully correlated: its sources, the pack OCV held
+    between telemetry samples, the shared bus and the command held between estimator updates,
+    are the same for every ESC); ``rotor_psd_independent``: the per-rotor part. Measured with independent
+    rotor noise (8 × 60 s batch): the rotor-speed errors were 0.9995 correlated across the four
+    rotors, differential part 0.009 rad/s rms against 0.37 rad/s common — an independent model
+    claims a differential thrust/torque (moment) error that does not exist.
+    ``parameter_walk``: random walk of Φ per √s as a fraction of its prior σ (0, default: Φ are
+    constants; 2e-3 was needed only while the IMU triad errors were white noise, to mask the
+    over-confidence they caused). ``scale_walk``: random walk of the accelerometer scale factors
+    (1/√s). ``triad_errors``: the gyro scale and both cross-axis couplings ``"estimate"``d
+    (default) or as Schmidt ``"consider"`` states (:class:`~mauv.estimation.parameters.VehicleFilter`).
+
+    Defaults of the model-error terms: the estimator's model IS the plant (same code, same
+    parameters apart from Φ), so the true ν̇ model error is only the integration step and the
+    command held over 4 ms; ``accel_psd`` = ``angular_psd`` = 1e-8 are a numerical floor, not a
+    disturbance model. A real vehicle (currents, unmodelled hydrodynamics) needs them raised to its
+    disturbance level; the earlier 1e-4 / 1e-2 made every velocity and rate over-conservative here
+    (mean z² 0.2–0.8), because the simulated truth has no such disturbance. ``accel_extra_std`` = 0:
+    it stood for the accelerometer's cross-axis errors, now states (IMU NIS 2.7 → 6.0 of 6).
     ``attitude_std`` (rad), ``velocity_std`` (m/s, rad/s), ``position_std`` (m), ``rotor_std``
     (rad/s; the rotors start stopped and the first telemetry sample pins them): initial 1σ.
     ``accel_psd`` may be one value or one per body axis (x, y, z).
     """
 
-    accel_psd: float = 1e-4
-    angular_psd: float = 1e-2
-    accel_extra_std: float = 0.03
+    accel_psd: float = 1e-8
+    angular_psd: float = 1e-8
+    accel_extra_std: float = 0.0
     voltage_hold_std: float = 0.0
     rotor_psd: float = 1.0
-    parameter_walk: float = 2e-3
+    rotor_psd_independent: float = 1e-3
+    parameter_walk: float = 0.0
     scale_walk: float = 1e-5
-    cross_axis_factor: float = 1.0
-    gyro_correlation_s: float = 0.0
+    triad_errors: str = "estimate"
     attitude_std: float = 0.03
     velocity_std: float = 0.005
     position_std: float = 0.05
@@ -234,7 +245,8 @@ class ParameterEstimator(Block):
         r_all = jax.scipy.linalg.block_diag(*[part[3] for part in parts])
         mask = jnp.concatenate([jnp.full(part[5], part[4]) for part in parts])
         any_new = jnp.any(jnp.stack([part[4] for part in parts]))
-        x, p, info = ekf.update(model, h_all, x, p, y_all, r_all, u, valid=any_new, mask=mask)
+        x, p, info = ekf.update(model, h_all, x, p, y_all, r_all, u, valid=any_new, mask=mask,
+                                consider=filt.consider_mask)
         # per-sensor NIS from the marginal blocks of the joint innovation covariance
         y_at = np.cumsum([0, *[part[5] for part in parts]])
         nis = {}
@@ -342,14 +354,14 @@ def estimator_params(
 
     Q (PSD): OCV hold error (``tuning.voltage_hold_std``)²/f_tel + telemetry voltage
     noise σ²/f_tel; rotor-model noise ``tuning.rotor_psd``; ν̇ model noise; bias random walks σ_b² (eq. 6.21); Φ walk. R (per sample): white noise
-    σ_w²·f (eq. 6.22) + LSB²/12 for each sensor (accelerometer + ``accel_extra_std``²).
-    Prior: pose and velocity from ``tuning``, biases from the turn-on σ (accelerometer also
-    scale/cross-axis × g), Φ from ``phi_std``. ``initial_pose`` = (position, attitude) of x̂₀.
+    σ_w²·f (eq. 6.22) + LSB²/12 for each sensor (accelerometer + ``accel_extra_std``²); the triad's
+    scale and cross-axis errors are states, not noise.
+    Prior: pose and velocity from ``tuning``, biases from the turn-on σ, scale factors and
+    cross-axis couplings from their datasheet 1σ, Φ from ``phi_std``. ``initial_pose`` = (position, attitude) of x̂₀.
     """
     n = filt.n_thrusters
     imu = suite.imu
     gyro, acc = imu.gyro.si(), imu.accel.si()
-    g = float(imu.gravity_m_s2)
     tel = suite.telemetry
     f_tel = float(tel.rate_hz)
     rotor_std = float(tel.params().rotor_speed_std)
@@ -360,24 +372,19 @@ def estimator_params(
     phi_std = np.asarray(phi_std, float)
     q_diag = np.concatenate(
         [
-            [voltage_psd], np.full(n, tuning.rotor_psd),
+            [voltage_psd], np.full(n, tuning.rotor_psd_independent),
             np.broadcast_to(np.asarray(tuning.accel_psd, float), 3), np.full(3, tuning.angular_psd),
             np.full(3, float(gyro.bias_walk) ** 2 + 1e-14), np.full(3, float(acc.bias_walk) ** 2 + 1e-12),
             np.full(3, tuning.scale_walk**2),
             (tuning.parameter_walk * phi_std) ** 2,
         ]
     )
+    q = np.diag(q_diag)
+    q[1 : 1 + n, 1 : 1 + n] += tuning.rotor_psd  # the common rotor-model error (all rotors alike)
     f_imu = float(imu.rate_hz)
     r_gyro = float(gyro.noise_density) ** 2 * f_imu + _quantisation_var(gyro.lsb)
     r_acc = float(acc.noise_density) ** 2 * f_imu + _quantisation_var(acc.lsb) + tuning.accel_extra_std**2
-    # relative triad errors not in the state (per axis, 1σ² as a fraction of |truth|): gyro scale + the
-    # two cross-axis terms of each row; accelerometer cross-axis terms
-    rel = np.r_[
-        np.full(3, float(gyro.scale_factor) ** 2 + 2 * float(gyro.misalignment) ** 2),
-        np.full(3, 2 * float(acc.misalignment) ** 2),
-    ]
-    rel = rel * np.r_[np.full(3, max(1.0, 2.0 * tuning.gyro_correlation_s * f_imu)), np.ones(3)]
-    r_imu = np.diag(np.r_[np.full(3, r_gyro), np.full(3, r_acc), tuning.cross_axis_factor * rel + 1e-12])
+    r_imu = np.diag(np.r_[np.full(3, r_gyro), np.full(3, r_acc)])
     mag = suite.magnetometer.params()
     r_mag = np.eye(3) * (float(mag.noise_std) ** 2 + _quantisation_var(mag.lsb) + (1e-9) ** 2)
     dp = suite.depth.params()
@@ -387,24 +394,25 @@ def estimator_params(
     r_telemetry = np.eye(n) * (rotor_std**2 + rotor_lsb**2 / 12.0 + 1e-6)
 
     bg0 = float(gyro.turn_on_bias) ** 2 + 1e-8
-    # the cross-axis coupling of gravity (σ_M·g) is a constant offset at level attitude: start it as bias
-    ba0 = float(acc.turn_on_bias) ** 2 + (g * float(acc.misalignment)) ** 2 + 1e-6
+    ba0 = float(acc.turn_on_bias) ** 2 + 1e-6
+    # the triad errors' datasheet 1σ (the sensor blocks draw each power-up from the same σ)
     p0 = np.diag(
         np.concatenate(
             [
                 np.full(3, tuning.position_std**2), np.full(3, tuning.attitude_std**2),
                 np.full(6, tuning.velocity_std**2), np.full(3, bg0), np.full(3, ba0),
-                np.full(3, float(acc.scale_factor) ** 2 + 1e-8),
+                np.full(3, float(acc.scale_factor) ** 2 + 1e-8), np.full(3, float(gyro.scale_factor) ** 2 + 1e-8),
+                np.full(6, float(gyro.misalignment) ** 2 + 1e-8), np.full(6, float(acc.misalignment) ** 2 + 1e-8),
                 np.full(n, tuning.rotor_std**2),
                 phi_std**2,
             ]
         )
     )
     position, attitude = (np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0])) if initial_pose is None else initial_pose
-    x0 = np.concatenate([position, attitude, np.zeros(6 + 9 + n), np.asarray(phi0, float)])
+    x0 = np.concatenate([position, attitude, np.zeros(6 + N_IMU_ERROR + n), np.asarray(phi0, float)])
     sensors = {k: v for k, v in sensor_params.items() if k in ("imu", "mag", "depth")}
     return EstimatorParams(
-        vehicle=vp, sensors=sensors, x0=x0, p0=p0, q=np.diag(q_diag),
+        vehicle=vp, sensors=sensors, x0=x0, p0=p0, q=q,
         r_imu=r_imu, r_mag=r_mag, r_depth=r_depth, r_fix=r_fix, r_telemetry=r_telemetry,
     )
 
@@ -444,7 +452,7 @@ def build_setup(
     :func:`mauv.estimation.parameters.prior_std`).
     """
     n = vp.n_thrusters
-    filt = VehicleFilter(tuple(names), n)
+    filt = VehicleFilter(tuple(names), n, triad_errors=tuning.triad_errors)
     blocks, sparams, conns = sensor_blocks(suite, n, plant_rate_hz=plant_rate_hz)
     present = {b.name for b in blocks}
     if "telemetry" not in present or "imu" not in present:

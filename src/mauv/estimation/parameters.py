@@ -26,21 +26,35 @@ quadratic coefficients of the plant's propeller law T = k_T ω|ω| (the thesis' 
 "a simple quadratic relationship"), one value shared by all thrusters (the design's thrusters are
 identical; :func:`true_parameters` refuses a design where they differ).
 
-Filter state (ambient nominal x, n = 22 + n_rot + k numbers; error state δx, 21 + n_rot + k):
+Filter state (ambient nominal x, n = 37 + n_rot + k numbers; error state δx, 36 + n_rot + k):
 
-    x  = [p (3, m NED) | q (4, body→NED) | ν (6, body) | b_g (3) | b_a (3) | s_a (3) | ω (n_rot) | Φ (k)]
-    δx = [δp (3)       | δθ (3, rad)     | δν (6)      | δb_g    | δb_a    | δs_a    | δω        | δΦ (k)]
+    x  = [p (3, m NED) | q (4, body→NED) | ν (6, body) | imu (24) | ω (n_rot) | Φ (k)]
+    δx = [δp (3)       | δθ (3, rad)     | δν (6)      | δimu     | δω        | δΦ (k)]
+    imu = [b_g (3) | b_a (3) | s_a (3) | s_g (3) | m_g (6) | m_a (6)]
 
 with q = q̂ ⊗ exp(δθ) (a body-frame attitude error; the multiplicative EKF) and every other part
-additive. b_g (rad/s), b_a (m/s²) are the gyro and accelerometer biases and s_a the
-accelerometer scale-factor errors (dimensionless, the diagonal S of the triad error (I + S)(I + M)
-of :mod:`mauv.sensors.noise`), all in the SENSOR frame. With a consumer IMU (3 % scale tolerance)
-an unestimated accelerometer scale error biases k_T and d_q together by the same factor, since
-both are inferred from the measured acceleration; the position fixes make s_a observable (they
-integrate the true acceleration). The gyro scale errors and both cross-axis parts M are not
-states: they enter the measurement noise through M_k (:meth:`VehicleFilter.imu_measurement`).
-A gyro scale state was tried and rejected: at rest its Jacobian ∂h/∂s_g = ω̂ is pure estimation
-noise, and the EKF's bilinear s_g·ω̂ term then drifts s_g by several σ (a known EKF bias).
+additive. The IMU part is the sensor room's whole triad error model (:mod:`mauv.sensors.noise`,
+measured = (I + S)(I + M)·truth + b + n per triad, all in the SENSOR frame): b_g (rad/s), b_a
+(m/s²) the biases, s_a, s_g the scale-factor errors (the diagonal S, dimensionless) and m_g, m_a
+the cross-axis couplings (the off-diagonal M, row-major (xy, xz, yx, yz, zx, zy), dimensionless).
+Each starts at 0 with its datasheet 1σ as prior (the same 1σ the sensor blocks draw from).
+
+* b_g, b_a, s_a are **estimated**. With a consumer IMU (3 % scale tolerance) an unestimated
+  accelerometer scale error biases k_T and d_q together by the same factor, since both are
+  inferred from the measured acceleration; the position fixes make s_a observable (they
+  integrate the true acceleration).
+* s_g, m_g, m_a are constants over a run, so their effect on the attitude is coherent, not white
+  (a 3 % scale error on the 0.6 rad pitch-up of a brake is an 18 mrad pitch error before the
+  magnetometer pulls it back). Modelled as white measurement noise σ·|ω| (the earlier design) it
+  averaged out over the 250 Hz samples and the filter was over-confident in pitch (mean z² 3–4,
+  docs/hybrid_ekf.md). By default (``triad_errors="estimate"``) they are estimated as well: the
+  pitch-ups of the brakes rotate gravity through the accelerometer axes and the magnetometer and
+  fixes pin the attitude, which makes them observable enough (8 × 60 s batch: pitch z² 0.9, Φ
+  errors halved). ``triad_errors="consider"`` carries them as Schmidt consider states instead
+  (:attr:`VehicleFilter.consider_mask`; in P, never corrected, :func:`mauv.estimation.hybrid_ekf.update`):
+  safe against the bilinear-EKF drift that had an estimated gyro scale wander by several σ at
+  rest (∂h/∂s_g = ω̂ is then pure estimation noise), but the never-learnt accelerometer cross-axis
+  terms kept Φ's σ about 35 % wider than its errors (Φ z² 0.3–0.4).
 
 Rotor speeds ω (rad/s, one per thruster) are states driven by the input u = [throttle command
 (n_rot, the controller's own output, −1…1) | pack open-circuit voltage OCV (V)] through the
@@ -55,14 +69,14 @@ MEASUREMENT (:meth:`VehicleFilter.telemetry_measurement`).
 Earlier the telemetry samples were the input, held or extrapolated between the 50 Hz samples; either
 reconstruction biased k_T and d_q,u by a deterministic fraction of a percent (docs/hybrid_ekf.md).
 
-Process noise w = [w_V (1) | w_ω (n_rot) | a_ν (6) | w_bg (3) | w_ba (3) | w_s (6) | w_Φ (k)]: w_V is
+Process noise w = [w_V (1) | w_ω (n_rot) | a_ν (6) | w_bg (3) | w_ba (3) | w_s (3) | w_Φ (k)]: w_V is
 a white error of the OCV reconstructed from the noisy telemetry voltage (V·√s), entering ω̇
 through ∂ω_sp/∂OCV (so only where the throttle is non-zero, by autodiff of the plant's model);
 w_ω a small rotor-model error on ω̇; a_ν an acceleration noise on ν̇ (model error); the others are
 random walks.
 
 Dynamics ẋ = f(x, u, w): [R(q)ν₁ ; ½q⊗[0,ν₂] ; ν̇(Φ, ω) + a_ν ; w_bg ; w_ba ; w_s ;
-(ω_sp(θ·V(OCV + w_V, θ, ω)) − ω)/τ + w_ω ; w_Φ] with ν̇ from eq. 5.40 evaluated by the plant code
+(ω_sp(θ·V(OCV + w_V, θ, ω)) − ω)/τ + w_ω ; w_Φ] (s_g, m_g, m_a constant) with ν̇ from eq. 5.40 evaluated by the plant code
 (kinematics as corrected by ERRATA eq. 5.41).
 """
 
@@ -109,17 +123,32 @@ ZERO_PRIOR_STD = {
     "kt_quad_fwd": (1e-6,), "kq_quad_fwd": (1e-8,), "kt_quad_rev": (1e-6,), "kq_quad_rev": (1e-8,),
 }
 
+OFF_DIAGONAL = (np.array([0, 0, 1, 1, 2, 2]), np.array([1, 2, 0, 2, 0, 1]))
+"""(row, column) of the six cross-axis terms m_ij, in the order of the m_g, m_a states."""
+
 KINEMATIC_NAMES = (
     "north", "east", "down", "roll_err", "pitch_err", "yaw_err", *(f"nu_{d}" for d in DOFS),
     *(f"gyro_bias_{a}" for a in AXES), *(f"accel_bias_{a}" for a in AXES),
-    *(f"accel_scale_{a}" for a in AXES),
+    *(f"accel_scale_{a}" for a in AXES), *(f"gyro_scale_{a}" for a in AXES),
+    *(f"gyro_cross_{AXES[i]}{AXES[j]}" for i, j in zip(*OFF_DIAGONAL)),
+    *(f"accel_cross_{AXES[i]}{AXES[j]}" for i, j in zip(*OFF_DIAGONAL)),
 )
-N_BASE_ERROR = len(KINEMATIC_NAMES)  # 21: kinematics and IMU errors (rotor speeds and Φ follow)
-N_BASE_STATE = N_BASE_ERROR + 1  # 22 (4-quaternion)
-N_IMU_ERROR = 9  # gyro bias, accelerometer bias and scale factors
+N_BASE_ERROR = len(KINEMATIC_NAMES)  # 36: kinematics and IMU errors (rotor speeds and Φ follow)
+N_BASE_STATE = N_BASE_ERROR + 1  # 37 (4-quaternion)
+N_IMU_ERROR = 24  # gyro/accel bias, accel and gyro scale factors, gyro and accel cross-axis couplings
+N_IMU_WALK = 9  # of which random walks with process noise: the biases and the accelerometer scale
+IMU_ERROR_SLICE = slice(12, 12 + N_IMU_ERROR)
+CONSIDER_SLICE = slice(12 + N_IMU_WALK, 12 + N_IMU_ERROR)
+"""Error-state components of s_g, m_g, m_a (the consider states with ``triad_errors="consider"``)."""
+TRIAD_ERRORS = ("consider", "estimate")
 TRUTH_SLICE = slice(0, 12)
 """Error-state components whose truth the plant logs: position, attitude, velocity (not biases);
 the rotor speeds (:attr:`VehicleFilter.rotor_error_slice`) are logged too."""
+
+
+def cross_axis(m):
+    """The 3×3 cross-axis matrix M (zero diagonal) of the six couplings ``m`` (order :data:`OFF_DIAGONAL`)."""
+    return jnp.zeros((3, 3), jnp.result_type(m)).at[OFF_DIAGONAL].set(m)
 
 
 def check_parameter_names(names) -> tuple[str, ...]:
@@ -225,9 +254,12 @@ class VehicleFilter:
 
     names: tuple[str, ...]
     n_thrusters: int
+    triad_errors: str = "estimate"
 
     def __post_init__(self):
         object.__setattr__(self, "names", check_parameter_names(self.names))
+        if self.triad_errors not in TRIAD_ERRORS:
+            raise ValueError(f"triad_errors: got {self.triad_errors!r}: allowed {', '.join(TRIAD_ERRORS)}")
 
     @property
     def k(self) -> int:
@@ -243,7 +275,7 @@ class VehicleFilter:
 
     @property
     def n_noise(self) -> int:
-        return 1 + self.n_thrusters + 6 + N_IMU_ERROR + self.k
+        return 1 + self.n_thrusters + 6 + N_IMU_WALK + self.k
 
     @property
     def n_input(self) -> int:
@@ -259,6 +291,22 @@ class VehicleFilter:
         return slice(N_BASE_ERROR + self.n_thrusters, self.n_error)
 
     @property
+    def consider_mask(self) -> np.ndarray:
+        """Bool per error component: the Schmidt consider states (s_g, m_g, m_a unless
+        ``triad_errors="estimate"``)."""
+        mask = np.zeros(self.n_error, bool)
+        if self.triad_errors == "consider":
+            mask[CONSIDER_SLICE] = True
+        return mask
+
+    @property
+    def dynamic_indices(self) -> tuple[int, ...]:
+        """Error components the dynamics f depend on: everything but the IMU errors (they enter
+        only the IMU measurement; :attr:`mauv.estimation.hybrid_ekf.HybridModel.active`)."""
+        imu = np.arange(self.n_error)[IMU_ERROR_SLICE]
+        return tuple(int(i) for i in np.setdiff1d(np.arange(self.n_error), imu))
+
+    @property
     def truth_indices(self) -> np.ndarray:
         """Error-state components scored by the NEES (their truth is a plant output): position,
         attitude, velocity, rotor speeds, Φ — everything except the IMU errors."""
@@ -270,9 +318,10 @@ class VehicleFilter:
 
     # ---------------------------------------------------------------- state (un)packing
     def split(self, x):
-        """(p, q, ν, imu, ω, Φ) of an ambient state vector; imu = [b_g, b_a, s_a] (9), ω rotor speeds."""
+        """(p, q, ν, imu, ω, Φ) of an ambient state vector; imu = [b_g, b_a, s_a, s_g, m_g, m_a] (24),
+        ω rotor speeds."""
         r = N_BASE_STATE + self.n_thrusters
-        return x[0:3], x[3:7], x[7:13], x[13:22], x[22:r], x[r:]
+        return x[0:3], x[3:7], x[7:13], x[13:N_BASE_STATE], x[N_BASE_STATE:r], x[r:]
 
     def join(self, p, q, nu, imu, omega, phi):
         return jnp.concatenate([p, q, nu, imu, omega, phi])
@@ -311,41 +360,37 @@ class VehicleFilter:
         """ẋ = f(x, u, w) of the module docstring; ``u`` = [throttle command (n) | pack OCV (V)]."""
         n = self.n_thrusters
         w_volt, w_rotor = w[0], w[1 : 1 + n]
-        a_nu, w_imu, w_phi = w[1 + n : 7 + n], w[7 + n : 7 + n + N_IMU_ERROR], w[7 + n + N_IMU_ERROR :]
+        a_nu, w_imu, w_phi = w[1 + n : 7 + n], w[7 + n : 7 + n + N_IMU_WALK], w[7 + n + N_IMU_WALK :]
         p_dot, q_dot, nu_dot = self.vehicle_derivative(vp, x)
         omega_dot = self.rotor_derivative(vp, self.split(x)[4], u, w_volt) + w_rotor
-        return jnp.concatenate([p_dot, q_dot, nu_dot + a_nu, w_imu, omega_dot, w_phi])
+        constants = jnp.zeros(N_IMU_ERROR - N_IMU_WALK, x.dtype)  # s_g, m_g, m_a: fixed at power-up
+        return jnp.concatenate([p_dot, q_dot, nu_dot + a_nu, w_imu, constants, omega_dot, w_phi])
 
     def hybrid_model(self, vp: VehicleParams) -> HybridModel:
         """The :class:`HybridModel` of this filter for vehicle ``vp`` (a closure; not hashable-stable)."""
         return HybridModel(
             f=lambda x, u, w, t: self.dynamics(vp, x, u, w),
             n_state=self.n_state, n_error=self.n_error, n_noise=self.n_noise,
-            retract=self.retract, local=self.local, project=self.project,
+            retract=self.retract, local=self.local, project=self.project, active=self.dynamic_indices,
         )
 
     # ---------------------------------------------------------------- measurements
     def imu_measurement(self, vp: VehicleParams, imu_params, x, u, m):
-        """[gyro; accel] (6, sensor frame) = true_imu(ν, ν̇(x, u), q)·[1; 1 + s_a] + b + noise (eqs. 6.19–6.20).
+        """[gyro; accel] (6, sensor frame) = (I + S)(I + M)·true_imu(ν, ν̇(x, u), q) + b + m (eqs. 6.19–6.20).
 
-        ν̇ comes from the model, so the accelerometer depends on the rotor speeds and on Φ (thrust/drag);
-        this is what makes the accelerometer informative about the parameters. ``m`` (12) is
-        [white noise (6) | triad errors (6)]: the unestimated gyro scale S_g and cross-axis coupling
-        M·truth are modelled as noise of 1σ σ·|truth| per axis (σ² = σ_S² + 2σ_M² for the gyro,
-        2σ_M² for the accelerometer, from the datasheet 1σ values, in the measurement-noise
-        covariance); for the accelerometer |truth| is that of f − f_level (f_level the reading at
-        rest and level), since the cross-axis leak of level gravity is a constant the bias absorbs, i.e. M_k = [I | diag(|truth|)] — a state-dependent
-        noise that the hybrid EKF carries through M R Mᵀ (Algorithm 1).
+        The sensor room's triad error model (:func:`mauv.sensors.noise.triad_measure`) with the
+        filter's b, S = diag(s), M (off-diagonal m) per triad; ``m`` (6) the white noise. ν̇ comes
+        from the model, so the accelerometer depends on the rotor speeds and on Φ (thrust/drag);
+        this is what makes the accelerometer informative about the parameters.
         """
         _, q, nu, imu, _, _ = self.split(x)
-        bg, ba, sa = imu[0:3], imu[3:6], imu[6:9]
+        bg, ba, sa, sg = imu[0:3], imu[3:6], imu[6:9], imu[9:12]
+        mg, ma = imu[12:18], imu[18:24]
         _, _, nu_dot = self.vehicle_derivative(vp, x)
         gyro, accel = true_imu(imu_params, nu, nu_dot, q)
-        # the level-gravity part of the specific force is constant: its cross-axis leak is a bias
-        level = true_imu(imu_params, jnp.zeros(6), jnp.zeros(6), jnp.array([1.0, 0.0, 0.0, 0.0]))[1]
-        dyn = accel - level
-        size = jnp.sqrt(jnp.concatenate([jnp.full(3, gyro @ gyro), jnp.full(3, dyn @ dyn)]) + 1e-12)
-        return jnp.concatenate([gyro + bg, (1.0 + sa) * accel + ba]) + m[:6] + size * m[6:]
+        gyro = (1.0 + sg) * (gyro + cross_axis(mg) @ gyro) + bg
+        accel = (1.0 + sa) * (accel + cross_axis(ma) @ accel) + ba
+        return jnp.concatenate([gyro, accel]) + m
 
     def telemetry_measurement(self, x, u, m):
         """ESC telemetry rotor speeds (rad/s): ω + m (the sensor's white noise and quantisation)."""
