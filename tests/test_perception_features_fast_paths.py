@@ -118,26 +118,17 @@ def test_fragments_equal_bfs_components():
     n = len(r)
     where = {(int(u), int(v)): i for i, (u, v) in enumerate(r.pixel)}
     cos_link = math.cos(math.radians(45.0))
-    comp = -np.ones(n, int)
-    k = 0
-    for s in range(n):
-        if comp[s] >= 0:
-            continue
-        comp[s] = k
-        q = deque([s])
-        while q:
-            i = q.popleft()
-            u, v = r.pixel[i]
-            for du in (-1, 0, 1):
-                for dv in (-1, 0, 1):
-                    j = where.get((int(u) + du, int(v) + dv))
-                    if j is None or comp[j] >= 0 or j == i:
-                        continue
-                    if abs(float(r.normal[i] @ r.normal[j])) >= cos_link:
-                        comp[j] = k
-                        q.append(j)
-        k += 1
-    truth = sorted((np.flatnonzero(comp == c) for c in range(k)), key=lambda g: (-g.size, g[0]))
+    # the link graph by brute force: 8-neighbours whose ridge normals agree within 45°
+    ei, ej = [], []
+    for i, (u, v) in enumerate(r.pixel):
+        for du in (-1, 0, 1):
+            for dv in (-1, 0, 1):
+                j = where.get((int(u) + du, int(v) + dv))
+                if j is not None and j != i and abs(float(r.normal[i] @ r.normal[j])) >= cos_link:
+                    ei.append(i)
+                    ej.append(j)
+    comp = _bfs_labels(n, np.asarray(ei, int), np.asarray(ej, int))
+    truth = sorted((np.flatnonzero(comp == c) for c in np.unique(comp)), key=lambda g: (-g.size, g[0]))
     got = sorted((np.sort(g) for g in groups), key=lambda g: (-g.size, g[0]))
     assert len(got) == len(truth) > 2
     for a, b in zip(got, truth):

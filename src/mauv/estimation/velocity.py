@@ -449,11 +449,10 @@ def velocity_connections(
     telemetry: str = "telemetry",
     depth: str | None = "depth",
     position: str | None = "position",
-    position_axis: str | None = None,
 ) -> dict[str, str]:
     """Connections of a :class:`VelocityEstimator` named ``name`` (``depth``/``position`` None: not
-    used; build the block with ``use_depth``/``use_position`` to match; ``position_axis``: the
-    output that names the fix's unmeasured axis, for a block built with ``position_free_axis``)."""
+    used; build the block with ``use_depth``/``use_position`` to match; a block built with
+    ``position_free_axis`` also needs its ``position_axis`` connected)."""
     c = {
         f"{name}.attitude": f"{attitude}.attitude",
         f"{name}.rates": f"{attitude}.rates",
@@ -470,6 +469,4 @@ def velocity_connections(
             f"{name}.position_count": f"{position}.count",
             f"{name}.position_stamp": f"{position}.stamp",
         }
-        if position_axis is not None:
-            c[f"{name}.position_axis"] = position_axis
     return c

@@ -199,9 +199,9 @@ def prepare_mission(
     from mauv.bench.estimation import calibrated_suite
     from mauv.control.config import load_controller
     from mauv.control.guidance import GuidanceBlock, guidance_params
-    from mauv.mission.planner import MissionPlanningError, can_turn_in_place, plan_route
     from mauv.core.pytree import replace
     from mauv.estimation.velocity import PipeDragModel
+    from mauv.mission.planner import MissionPlanningError, can_turn_in_place, plan_route
     from mauv.mission.reference import build_reference, start_pose
     from mauv.sensors.suite import load_suite
     from mauv.sim import sitl
@@ -250,8 +250,8 @@ def prepare_mission(
                                       guidance=guidance, guidance_params=gparams)
     # the velocity estimator knows it flies in a pipe: its model gets the blockage drag of the
     # route's (median) pipe radius for a centred, aligned hull (chambers and branches differ)
-    pipe = PipeDragModel(hydro=plant_params.world.hydro, radius=np.asarray(float(np.median(np.asarray(reference.radius)[
-        :int(reference.n)]))))
+    route_radius = float(np.median(np.asarray(reference.radius)[:int(reference.n)]))
+    pipe = PipeDragModel(hydro=plant_params.world.hydro, radius=np.asarray(route_radius))
     params = {**params, "nav": replace(params["nav"], pipe=pipe)}
     if localisation == "perception":
         system, params = _with_structured_light(system, params, network, p0)
