@@ -10,7 +10,8 @@ import pytest
 
 import mauv  # noqa: F401  (float64)
 from mauv.control import mixer
-from mauv.estimation.attitude import ldl_pivots, ldl_solve
+from mauv.core import linalg
+from mauv.core.linalg import ldl_pivots, ldl_solve
 
 
 @pytest.mark.parametrize("n", [1, 3, 6, 12])
@@ -23,6 +24,43 @@ def test_ldl_solve_matches_lapack(n):
     np.testing.assert_allclose(np.asarray(ldl_solve(spd, b[:, 0])), np.linalg.solve(spd, b[:, 0]), rtol=1e-10, atol=1e-12)
     # the pivots of LDLᵀ multiply to the determinant
     assert np.prod(np.asarray(ldl_pivots(spd))) == pytest.approx(np.linalg.det(spd), rel=1e-10)
+
+
+@pytest.mark.parametrize("n", [1, 4, 17, 42])
+def test_loop_cholesky_solve_and_inverse_match_lapack(n):
+    """core.linalg's loop Cholesky / cho_solve / Gauss–Jordan inverse against NumPy's LAPACK, on an
+    ill-scaled SPD matrix (variances over 12 decades, as a filter covariance has) and an
+    indefinite one (the inverse needs the pivoting)."""
+    rng = np.random.default_rng(n)
+    a = rng.normal(size=(n, n))
+    scale = np.logspace(-6, 0, n)
+    spd = scale[:, None] * (a @ a.T + 0.1 * n * np.eye(n)) * scale[None, :]
+    b = rng.normal(size=(n, 5))
+    low = np.asarray(linalg.cholesky(spd))
+    np.testing.assert_allclose(low, np.linalg.cholesky(spd), rtol=1e-9, atol=1e-15)
+    np.testing.assert_allclose(np.asarray(linalg.cho_solve(low, b)), np.linalg.solve(spd, b), rtol=1e-7)
+    np.testing.assert_allclose(np.asarray(linalg.cho_solve(low, b[:, 0])), np.linalg.solve(spd, b[:, 0]), rtol=1e-7)
+    indefinite = a + np.diag(rng.choice([-1.0, 1.0], n))
+    expected = np.linalg.inv(indefinite)
+    np.testing.assert_allclose(np.asarray(linalg.inv(indefinite)), expected, rtol=1e-8, atol=1e-10 * np.abs(expected).max())
+    if n > 1:
+        assert not np.all(np.isfinite(np.asarray(linalg.cholesky(indefinite @ np.diag(np.r_[-1.0, np.ones(n - 1)]) @ indefinite.T))))
+        singular = a.copy()
+        singular[:, -1] = 0.0  # an exactly zero pivot
+        assert not np.all(np.isfinite(np.asarray(linalg.inv(singular))))
+
+
+def test_batched_loop_linalg_has_no_lapack_call():
+    """vmapped, the loop kernels lower to plain HLO: no LAPACK custom call that could split the
+    batch over the thread pool and deadlock it (core/linalg.py docstring)."""
+    spd = np.broadcast_to(np.eye(6) * 2.0, (16, 6, 6))
+
+    def all_three(m):
+        return linalg.cho_solve(linalg.cholesky(m), m[0]), linalg.inv(m)
+
+    text = jax.jit(jax.vmap(all_three)).lower(spd).as_text()
+    assert "lapack" not in text and "custom_call" not in text
+    assert "lapack" in jax.jit(jax.vmap(jax.numpy.linalg.cholesky)).lower(spd).as_text()
 
 
 @pytest.mark.parametrize("k", [2, 3])

@@ -37,6 +37,7 @@ import jax.numpy as jnp
 from mauv.control import attitude as att
 from mauv.control.mixer import thrust_limits
 from mauv.control.rate import advance_speeds, compensate, wrench_limits
+from mauv.core.linalg import ldl_solve
 from mauv.core.pytree import pytree_dataclass, static_field
 from mauv.vehicle.damping import damping_force, lift_forces
 from mauv.vehicle.hydrostatics import restoring_forces
@@ -72,7 +73,7 @@ def inverse_dynamics(vp: VehicleParams, nu_r, nu_r_dot_a, q):
     f = model_forces(vp, nu_r, q)
     m_aa, m_au = m[a][:, a], m[a][:, u]
     m_ua, m_uu = m[u][:, a], m[u][:, u]
-    nu_dot_u = jnp.linalg.solve(m_uu, f[u] - m_ua @ nu_r_dot_a)
+    nu_dot_u = ldl_solve(m_uu, f[u] - m_ua @ nu_r_dot_a)  # M_uu is SPD (a diagonal block of M)
     tau = m_aa @ nu_r_dot_a + m_au @ nu_dot_u - f[a]
     return tau, nu_dot_u
 

@@ -89,6 +89,7 @@ import numpy as np
 
 from mauv.core import quaternion as quat
 from mauv.core.block import Block
+from mauv.core.linalg import ldl_pivots, ldl_solve
 from mauv.core.pytree import pytree_dataclass
 
 Array = Any
@@ -333,48 +334,6 @@ def _wrap(angle):
 def _safe_unit(v):
     n = jnp.linalg.norm(v)
     return v / jnp.where(n > 0, n, 1.0), n
-
-
-def ldl_pivots(m):
-    """Pivots d_j of the LDLᵀ factorisation of a symmetric matrix (all > 0 ⇔ positive-definite).
-
-    Unrolled (the matrix is small): d_j = m_jj − Σ_k<j L_jk² d_k, L_ij = (m_ij − Σ_k<j L_ik L_jk d_k)/d_j.
-    A non-positive pivot makes the rest meaningless; it is replaced by 1 to keep the arithmetic finite.
-    """
-    return jnp.stack(_ldl(m)[1])
-
-
-def _ldl(m):
-    """Unrolled LDLᵀ factors of :func:`ldl_pivots`: (L as nested lists, below the diagonal; d)."""
-    n = m.shape[-1]
-    L = [[None] * n for _ in range(n)]
-    d = []
-    for j in range(n):
-        dj = m[j, j] - sum(L[j][k] ** 2 * d[k] for k in range(j))
-        d.append(dj)
-        safe = jnp.where(dj > 0, dj, 1.0)
-        for i in range(j + 1, n):
-            L[i][j] = (m[i, j] - sum(L[i][k] * L[j][k] * d[k] for k in range(j))) / safe
-    return L, d
-
-
-def ldl_solve(m, b):
-    """m⁻¹ b for a small symmetric positive-definite m (n×n) and b (n,) or (n, k).
-
-    The unrolled LDLᵀ factorisation of :func:`ldl_pivots`, then L y = b, D z = y, Lᵀ x = z written
-    out by components: a few element-wise operations that XLA fuses, where ``jnp.linalg.solve``
-    is a LAPACK LU call (performance; for an SPD matrix both are backward stable). The pivots
-    must be positive (callers check them with :func:`ldl_pivots`).
-    """
-    n = m.shape[-1]
-    L, d = _ldl(m)
-    y = []
-    for i in range(n):
-        y.append(b[i] - sum(L[i][k] * y[k] for k in range(i)))
-    x = [None] * n
-    for i in reversed(range(n)):
-        x[i] = y[i] / d[i] - sum(L[k][i] * x[k] for k in range(i + 1, n))
-    return jnp.stack(x)
 
 
 def covariance_fault(cov) -> Array:

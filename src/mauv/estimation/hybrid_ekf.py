@@ -18,7 +18,7 @@ Covariance (eq. 5.36): Ṗ = A P + P Aᵀ + L Q Lᵀ. Time update: classical RK4
 L re-evaluated at every stage's x̂; then x̂ projected and P symmetrised.
 
 Measurement update (Algorithm 1): H = ∂h(x̂ ⊞ δx, u, 0)/∂δx, M = ∂h/∂m (jax.jacfwd), innovation
-r = y − h(x̂, u, 0), S = H P Hᵀ + M R Mᵀ, K = P Hᵀ S⁻¹ (Cholesky solve), δx = K r,
+r = y − h(x̂, u, 0), S = H P Hᵀ + M R Mᵀ, K = P Hᵀ S⁻¹ (Cholesky solve, :mod:`mauv.core.linalg`: no LAPACK call that a vmapped batch could deadlock on), δx = K r,
 x̂⁺ = x̂ ⊞ δx, Joseph form P⁺ = (I − KH) P (I − KH)ᵀ + K M R Mᵀ Kᵀ (the thesis' Algorithm 1
 prints the last term as K M R M [ᵀ] Kᵀ with a garbled transpose), then the error-state reset
 P⁺ ← G P⁺ Gᵀ with G = ∂[(x̂⁻ ⊞ (δx + ε)) ⊟ x̂⁺]/∂ε (identity for a Euclidean state; for an
@@ -50,8 +50,8 @@ from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
-from jax.scipy.linalg import cho_solve
 
+from mauv.core import linalg
 from mauv.core.integrators import rk4_step
 
 Array = Any
@@ -193,8 +193,8 @@ def update(
     s = symmetrize(hm @ p @ hm.T + mrm)
     if mask is not None:
         s = s + jnp.diag(jnp.where(keep, 0.0, 1.0))
-    chol = jnp.linalg.cholesky(s)
-    k = cho_solve((chol, True), hm @ p).T  # K = P Hᵀ S⁻¹ (S, P symmetric)
+    chol = linalg.cholesky(s)
+    k = linalg.cho_solve(chol, hm @ p).T  # K = P Hᵀ S⁻¹ (S, P symmetric)
     if consider is not None:
         k = jnp.where(jnp.asarray(consider, bool)[:, None], 0.0, k)  # Schmidt: K_c = 0
     dx = k @ nu
@@ -204,7 +204,7 @@ def update(
     reset = jax.jacfwd(lambda e: model.local(x_plus, model.retract(x, dx + e)))(jnp.zeros_like(dx))
     p_plus = symmetrize(reset @ p_plus @ reset.T)
     x_plus = model.project(x_plus)
-    nis = nu @ cho_solve((chol, True), nu)
+    nis = nu @ linalg.cho_solve(chol, nu)
     x_out = jnp.where(valid, x_plus, x)
     p_out = jnp.where(valid, p_plus, p)
     return x_out, p_out, {"nu": nu, "s": s, "k": k, "nis": jnp.where(valid, nis, 0.0)}
@@ -226,11 +226,11 @@ def covariance_fault(p, rtol: float = 1e-6):
     scale = jnp.sqrt(jnp.abs(jnp.outer(diag, diag))) + jnp.finfo(p.dtype).tiny
     asym = jnp.abs(safe - safe.T) / scale
     sym = symmetrize(safe)
-    chol = jnp.linalg.cholesky(sym)
+    chol = linalg.cholesky(sym)
     not_pd = ~jnp.all(jnp.isfinite(chol)) | jnp.any(diag <= 0.0)
     # correlation form keeps the inverse well scaled whatever the units of the states
     d = jnp.sqrt(jnp.where(diag > 0.0, diag, 1.0))
-    corr_inv_diag = jnp.diag(jnp.linalg.inv(sym / jnp.outer(d, d)))
+    corr_inv_diag = jnp.diag(linalg.inv(sym / jnp.outer(d, d)))
     relative_conditional = jnp.where(jnp.isfinite(corr_inv_diag) & (corr_inv_diag != 0.0), 1.0 / corr_inv_diag, jnp.inf)
     lowest = jnp.min(relative_conditional)
     tied = relative_conditional <= lowest + 1e-9 * jnp.abs(lowest)  # e.g. a pair correlated beyond ±1
@@ -259,5 +259,4 @@ def describe_covariance_fault(code: int, state_names) -> str:
 
 def nees(error, p):
     """Normalised estimation error squared εᵀ P⁻¹ ε (Bar-Shalom, Li & Kirubarajan 2001, §5.4.2)."""
-    chol = jnp.linalg.cholesky(symmetrize(p))
-    return error @ cho_solve((chol, True), error)
+    return error @ linalg.cho_solve(linalg.cholesky(symmetrize(p)), error)

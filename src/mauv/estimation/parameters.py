@@ -88,6 +88,7 @@ from typing import Any
 import jax.numpy as jnp
 import numpy as np
 
+from mauv.core import linalg
 from mauv.core import quaternion as quat
 from mauv.core.pytree import replace
 from mauv.estimation.hybrid_ekf import HybridModel
@@ -224,7 +225,7 @@ def params_with(vp: VehicleParams, names, phi) -> VehicleParams:
             thr[group] = value * jnp.ones_like(jnp.asarray(getattr(tp, group)))
     changes = dict(m_a=m_a, d_quad=d_quad, d_lin=d_lin, r_b=r_b)
     if any(PARAMETERS[n][0] == "m_a" for n in names):
-        changes["m_inv"] = jnp.linalg.inv(jnp.asarray(vp.m_rb) + m_a)
+        changes["m_inv"] = linalg.inv(jnp.asarray(vp.m_rb) + m_a)  # no LAPACK call in the per-tick filter (core/linalg.py)
     if thr:
         changes["thrusters"] = replace(tp, **thr)
     return replace(vp, **changes)
