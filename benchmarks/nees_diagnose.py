@@ -36,6 +36,8 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, nargs="+", default=[1])
     ap.add_argument("--after", type=float, default=5.0)
     ap.add_argument("--tuning", default="{}", help="JSON object of Tuning overrides")
+    ap.add_argument("--disturbance", choices=("matched", "none"), default="matched",
+                    help="truth process noise: the filter's own PSDs (default) or none (build_setup)")
     ap.add_argument("--label", default="")
     ap.add_argument("--json", default=None, help="append the result as a JSON line to this file")
     ap.add_argument("--npz", default=None, help="save time, errors, σ and NEES of every member here")
@@ -56,7 +58,7 @@ def main() -> None:
     vp = build_params(load_design("r1"))
     suite = load_suite("consumer")
     names = ("d_quad_u", "kt_quad_fwd")
-    setup = build_setup(vp, suite, names, duration_s=args.duration, tuning=tuning)
+    setup = build_setup(vp, suite, names, duration_s=args.duration, tuning=tuning, disturbance=args.disturbance)
     filt = setup.filt
     labels = [filt.error_names[i] for i in filt.truth_indices]
 
@@ -135,7 +137,7 @@ def main() -> None:
         "benchmark": "estimation-nees-diagnose", "date": time.strftime("%Y-%m-%d"), "host": platform.node(),
         "label": args.label, "machine": "2-core VM, shared", "members": members, "failed": failed,
         "duration_s": args.duration, "seeds": args.seeds, "pooled": args.pool, "after_s": args.after,
-        "tuning": dataclasses.asdict(tuning), "wall_s": wall,
+        "tuning": dataclasses.asdict(tuning), "disturbance": args.disturbance, "wall_s": wall,
         "z2_mean": dict(zip(labels, map(float, z2_mean))),
         "z2_attitude_windows": windows,
         "nees_full": full, "nees_params": phi,

@@ -13,12 +13,12 @@ from scipy.stats import chi2
 from mauv.core import quaternion as quat
 from mauv.estimation import hybrid_ekf as ekf
 from mauv.estimation.excitation import excitation_schedule, needs_doublets
-from mauv.estimation.online import build_setup, run_batch, run_single
+from mauv.estimation.online import batch_inputs, build_setup, run_batch, run_single
 from mauv.estimation.parameters import (
     N_BASE_ERROR, N_IMU_ERROR, OFF_DIAGONAL, PARAMETERS, VehicleFilter, params_with, true_parameters,
 )
 from mauv.sensors.suite import load_suite
-from mauv.sim.runner import SimulationDiverged, simulate
+from mauv.sim.runner import SimulationDiverged, lower_batch, simulate
 from mauv.sim.scenario import ScheduleBlock
 from mauv.sim.system import System
 from mauv.vehicle.block import PlantBlock
@@ -238,3 +238,13 @@ def test_parameters_unbiased_and_not_over_confident_over_a_batch(r1_params, cons
     assert lo <= avg.mean() <= hi, (avg.mean(), lo, hi)
     z = (batch.signals["estimator.params"][:, -1] - setup.phi_true) / batch.signals["estimator.params_std"][:, -1]
     assert np.all(np.abs(z.mean(0)) < 3.0 / np.sqrt(members)), z
+
+
+def test_batched_estimation_has_no_lapack_call(r1_params, consumer):
+    """The vmapped Monte-Carlo program has no LAPACK custom call: batched LAPACK kernels split over
+    XLA's thread pool and deadlocked 10-member batches on the 2-core machine (core/linalg.py)."""
+    setup = build_setup(r1_params, consumer, ACCEPT, duration_s=0.1)
+    params, keys, init, shared = batch_inputs(setup, 4)
+    text = lower_batch(setup.system, params, 0.1, keys, log_every=4, initial_states=init, shared=shared).as_text()
+    assert "lapack" not in text
+    assert "disturbance" in setup.system.names  # the truth carries the filter's process noise

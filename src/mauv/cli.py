@@ -376,6 +376,7 @@ def estimate(
     seed: Annotated[int, typer.Option(help="PRNG seed (sensor noise).")] = 0,
     monte_carlo: Annotated[int, typer.Option(min=0, help="Also run a vmapped Monte-Carlo batch of this many runs (0: none; ≥ 2) for NEES.")] = 0,
     initial_error: Annotated[float, typer.Option(help="Relative error of the initial parameter guesses (0.5: start 50 % wrong).")] = 0.5,
+    truth_noise: Annotated[str, typer.Option(help="Process noise on the simulated truth: 'matched' (the filter's own model noise, as a NEES test needs) or 'none'.")] = "matched",
     out: Annotated[Path, typer.Option(help="Folder under which the run folder is created.")] = Path("runs"),
 ) -> None:
     """Online parameter estimation (thesis §5.6): an excitation manoeuvre with sensor noise, the
@@ -387,7 +388,8 @@ def estimate(
     enable_compilation_cache()
     names = tuple(p.strip() for p in parameters.split(",") if p.strip())
     try:
-        folder = run_estimate(design, suite, names, duration_s, seed, monte_carlo, out, initial_error=initial_error, progress=console.print)
+        folder = run_estimate(design, suite, names, duration_s, seed, monte_carlo, out, initial_error=initial_error,
+                              truth_noise=truth_noise, progress=console.print)
     except (ConfigError, ValueError) as exc:
         fail(str(exc))
     except SimulationDiverged as exc:

@@ -35,6 +35,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mauv.core import linalg
 from mauv.core.block import Block
 from mauv.core.pytree import pytree_dataclass, replace
 from mauv.estimation import hybrid_ekf as ekf
@@ -43,10 +44,11 @@ from mauv.estimation.parameters import (
     N_IMU_ERROR, VehicleFilter, open_circuit_voltage_from_bus, prior_std, true_parameters,
 )
 from mauv.sensors.suite import SensorSuite, sensor_blocks
+from mauv.sim.disturbance import ProcessDisturbance, disturbance_params
 from mauv.sim.runner import SimResult, simulate, simulate_batch
 from mauv.sim.scenario import ScheduleBlock
 from mauv.sim.system import System
-from mauv.vehicle.block import PlantBlock
+from mauv.vehicle.block import DisturbedPlantBlock, PlantBlock
 from mauv.vehicle.params import VehicleParams
 from mauv.vehicle.plant import rest_state
 
@@ -253,7 +255,7 @@ class ParameterEstimator(Block):
         for j, part in enumerate(parts):
             sl = slice(y_at[j], y_at[j + 1])
             nu_j, s_j = info["nu"][sl], info["s"][sl, sl]
-            nis[part[0]] = (nu_j @ jnp.linalg.solve(s_j, nu_j), part[4])
+            nis[part[0]] = (nu_j @ linalg.cho_solve(linalg.cholesky(s_j), nu_j), part[4])
 
         code = ekf.covariance_fault(p)
         bad_x = ~jnp.all(jnp.isfinite(x))
@@ -444,9 +446,17 @@ def build_setup(
     initial_error: float | np.ndarray = 0.5,
     tuning: Tuning = Tuning(),
     start_depth_m: float = 1.0,
+    disturbance: str = "matched",
 ) -> EstimationSetup:
     """Plant (truth ``vp``) + excitation + the suite's sensors + estimator + monitor.
 
+    ``disturbance``: ``"matched"`` (default) puts on the truth the white noise the filter assumes —
+    a random wrench with the PSDs ``tuning.accel_psd`` / ``angular_psd`` and an independent rotor
+    acceleration with ``tuning.rotor_psd_independent`` (:mod:`mauv.sim.disturbance`) — so the
+    simulated truth is a sample of the filter's own model, as a consistency (NEES) test requires.
+    (The common rotor noise ``rotor_psd`` is not added: it stands for effects the truth already has —
+    the OCV held between telemetry samples, the command held between updates.) ``"none"``: a
+    noise-free truth (the filter's process noise is then pure over-statement).
     ``initial_error``: Φ̂₀ = Φ_true·(1 + initial_error) for a scalar or per-parameter array
     (zero truths: Φ̂₀ = initial_error·σ₀). The prior σ₀ is 50 % of |Φ_true| (see
     :func:`mauv.estimation.parameters.prior_std`).
@@ -470,10 +480,25 @@ def build_setup(
     )
     monitor = EstimationMonitor("monitor", rate_hz=rate_hz, filt=filt)
     schedule = excitation_schedule(vp, duration_s, filt.names)
+    if disturbance not in ("matched", "none"):
+        raise ValueError(f"disturbance must be 'matched' or 'none', got {disturbance!r}")
+    sources: tuple[Block, ...] = (ScheduleBlock("excitation"),)
+    extra_params: dict = {}
+    wrench_source = "excitation.wrench"
+    plant: PlantBlock = PlantBlock("plant", rate_hz=plant_rate_hz)
+    truth_noise: dict = {}
+    if disturbance == "matched":
+        sources += (ProcessDisturbance("disturbance"),)
+        extra_params["disturbance"] = disturbance_params(
+            vp, tuning.accel_psd, tuning.angular_psd, plant_rate_hz, rotor_psd=tuning.rotor_psd_independent
+        )
+        wrench_source = "disturbance.wrench"
+        plant = DisturbedPlantBlock("plant", rate_hz=plant_rate_hz)
+        truth_noise = {"disturbance.wrench": "excitation.wrench", "plant.rotor_accel": "disturbance.rotor_accel"}
     system = System(
-        blocks=(ScheduleBlock("excitation"), PlantBlock("plant", rate_hz=plant_rate_hz), *blocks, est, monitor),
+        blocks=(*sources, plant, *blocks, est, monitor),
         connections={
-            "plant.throttle": "excitation.throttle", "plant.wrench": "excitation.wrench", **conns,
+            "plant.throttle": "excitation.throttle", "plant.wrench": wrench_source, **truth_noise, **conns,
             **est.connections(),
             "monitor.position": "plant.position", "monitor.attitude": "plant.attitude",
             "monitor.velocity": "plant.velocity", "monitor.rotor_speed": "plant.rotor_speed", "monitor.state": "estimator.state",
@@ -481,7 +506,7 @@ def build_setup(
         },
         base_dt=1.0 / plant_rate_hz,
     )
-    params = {"excitation": schedule, "plant": vp, **sparams, "estimator": eparams, "monitor": MonitorParams(phi_true)}
+    params = {"excitation": schedule, **extra_params, "plant": vp, **sparams, "estimator": eparams, "monitor": MonitorParams(phi_true)}
     return EstimationSetup(
         system=system, params=params, filt=filt, phi_true=phi_true, phi_std=phi_std, estimator=est,
         initial_states={"plant": rest_state(vp, position=start)},
@@ -503,12 +528,22 @@ def run_single(setup: EstimationSetup, duration_s: float, seed: int = 0, log_rat
 def run_batch(
     setup: EstimationSetup, duration_s: float, members: int, seed: int = 0, log_rate_hz: float = 10.0
 ) -> SimResult:
-    """Monte-Carlo batch: ``members`` runs vmapped (one compiled scan).
+    """Monte-Carlo batch: ``members`` runs vmapped (one compiled scan; inputs of :func:`batch_inputs`)."""
+    params, keys, init, shared = batch_inputs(setup, members, seed)
+    return simulate_batch(
+        setup.system, params, duration_s, keys, log_every=_log_every(setup, log_rate_hz),
+        initial_states=init, shared=shared,
+    )
 
-    Each member has its own PRNG key (sensor noise, turn-on biases, scale errors) and its own
-    initial estimate drawn from the prior: x̂₀ = x_true,0 ⊞ δx₀, δx₀ ~ N(0, P₀) on position,
-    attitude, velocity, rotor speeds and Φ (biases start at 0, their truth is the sensors' own draw). That makes
-    the initial error consistent with P₀, as the NEES test requires.
+
+def batch_inputs(setup: EstimationSetup, members: int, seed: int = 0):
+    """``(params, keys, initial_states, shared)`` of a ``members``-run Monte-Carlo batch.
+
+    Each member has its own PRNG key (sensor noise, turn-on biases, scale errors, the truth's
+    disturbance) and its own initial estimate drawn from the prior: x̂₀ = x_true,0 ⊞ δx₀,
+    δx₀ ~ N(0, P₀) on position, attitude, velocity, rotor speeds and Φ (biases start at 0, their
+    truth is the sensors' own draw). That makes the initial error consistent with P₀, as the NEES
+    test requires. Every block but the estimator shares one set of parameters.
     """
     rng = np.random.default_rng(seed)
     filt = setup.filt
@@ -527,10 +562,7 @@ def run_batch(
 
     params = dict(setup.params)
     params["estimator"] = replace(stacked, x0=x0s)
-    shared = [name for name in setup.system.names if name != "estimator"]
+    shared = tuple(name for name in setup.system.names if name != "estimator")
     init = jax.tree.map(lambda leaf: np.broadcast_to(np.asarray(leaf), (members, *np.shape(leaf))), setup.initial_states)
     keys = jax.random.split(jax.random.PRNGKey(seed), members)
-    return simulate_batch(
-        setup.system, params, duration_s, keys, log_every=_log_every(setup, log_rate_hz),
-        initial_states=init, shared=shared,
-    )
+    return params, keys, init, shared

@@ -182,6 +182,7 @@ def run_estimate(
     out: Path = Path("runs"),
     *,
     initial_error: float = 0.5,
+    truth_noise: str = "matched",
     rate_hz: float = 250.0,
     log_rate_hz: float = 10.0,
     progress=print,
@@ -192,7 +193,8 @@ def run_estimate(
     ``parameters``: names of :data:`mauv.estimation.parameters.PARAMETERS`; ``duration_s``
     of excitation; ``seed`` for the sensor noise (and the batch); ``monte_carlo`` = number of
     batch members for the NEES consistency check (0: none; ≥ 50 recommended); ``initial_error``:
-    Φ̂₀ = Φ(1 + initial_error) in the single run. A filter fault (covariance check) is recorded
+    Φ̂₀ = Φ(1 + initial_error) in the single run; ``truth_noise``: ``"matched"`` (the truth carries
+    the filter's process noise) or ``"none"`` (:func:`mauv.estimation.online.build_setup`). A filter fault (covariance check) is recorded
     in summary.json with its time and state and re-raised as
     :class:`~mauv.sim.runner.SimulationDiverged` after the folder is written.
     """
@@ -211,7 +213,10 @@ def run_estimate(
         raise ValueError(f"monte_carlo must be 0 (none) or at least 2 runs, got {monte_carlo!r}")
     vp = build_params(load_design(design))
     sensor_suite = load_suite(suite)
-    setup = build_setup(vp, sensor_suite, names, duration_s=duration_s, rate_hz=rate_hz, initial_error=initial_error)
+    if truth_noise not in ("matched", "none"):
+        raise ValueError(f"truth_noise must be 'matched' or 'none', got {truth_noise!r}")
+    setup = build_setup(vp, sensor_suite, names, duration_s=duration_s, rate_hz=rate_hz, initial_error=initial_error,
+                        disturbance=truth_noise)
     folder = new_run_folder(Path(out), f"estimate-{Path(str(design)).stem}")
 
     progress(f"single run: {duration_s:g} s, parameters {', '.join(names)} (compiling, then running)")
@@ -227,7 +232,7 @@ def run_estimate(
     summary: dict = {
         "mauv_version": __version__, "command": "estimate", "design": str(design), "suite": str(suite),
         "suite_source": sensor_suite.source, "parameters": list(names), "duration_s": duration_s, "seed": seed,
-        "estimator_rate_hz": rate_hz, "initial_error": initial_error, "excitation": "mauv.estimation.excitation",
+        "estimator_rate_hz": rate_hz, "initial_error": initial_error, "truth_noise": truth_noise, "excitation": "mauv.estimation.excitation",
         "status": "diverged" if failure else "ok", "failure": str(failure) if failure else None,
         "wall_time_single_s": wall_single,
     }

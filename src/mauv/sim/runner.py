@@ -267,6 +267,25 @@ def simulate_batch(
     return _simulate(system, params, duration_s, keys, log_every, initial_states, frozenset(shared), progress)
 
 
+def lower_batch(
+    system: System,
+    params: Mapping[str, Any],
+    duration_s: float,
+    keys: Array,
+    *,
+    log_every: int = 1,
+    initial_states: Mapping[str, Any] | None = None,
+    shared: Collection[str] = (),
+):
+    """The ``jax.stages.Lowered`` program :func:`simulate_batch` would compile for these arguments
+    (for inspection: ``.as_text()`` is its StableHLO, e.g. to check it has no LAPACK custom calls,
+    :mod:`mauv.core.linalg`)."""
+    params = _by_block(system, params, "params", require_all=True)
+    initial_states = _by_block(system, initial_states or {}, "initial_states", require_all=False)
+    n_records = round(duration_s / system.base_dt) // log_every
+    return _compiled(system, n_records, log_every, frozenset(shared)).lower(params, keys, initial_states)
+
+
 def _simulate(system, params, duration_s, key, log_every, initial_states, shared, progress=None) -> SimResult:
     params = _by_block(system, params, "params", require_all=True)
     initial_states = _by_block(system, initial_states or {}, "initial_states", require_all=False)

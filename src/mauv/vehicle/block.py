@@ -42,3 +42,15 @@ class PlantBlock(Block):
         if code == ENERGY_BLOW_UP:
             return "kinetic energy exceeded the design's energy_limit (runaway energy)"
         return super().describe_fault(code)
+
+
+@dataclass(frozen=True)
+class DisturbedPlantBlock(PlantBlock):
+    """:class:`PlantBlock` with a third input ``rotor_accel`` (n, rad/s²): an external rotor
+    acceleration ω̇_ext added to the rotor lag (:func:`mauv.vehicle.plant.plant_derivative`), e.g.
+    the per-rotor speed-loop noise of :class:`mauv.sim.disturbance.ProcessDisturbance`."""
+
+    inputs: ClassVar[tuple[str, ...]] = ("throttle", "wrench", "rotor_accel")
+
+    def step(self, params: VehicleParams, state, inputs, t):
+        return plant_step(params, state, inputs["throttle"], inputs["wrench"], 1.0 / self.rate_hz, inputs["rotor_accel"])

@@ -4,11 +4,13 @@ State x (``PlantState``): NED position p (3, m), attitude q (4, body→NED), bod
 ν = [u, v, w, p, q, r] (6), rotor speeds ω (n, rad/s), battery charge drawn (C).
 τ_lift is the lift of the fins and thruster ducts.
 Input u: throttles (n, in [−1, 1]) and an external body-frame wrench τ_ext (6, N and N·m) through
-which later rooms add wall contact, in-pipe hydrodynamics and currents.
+which later rooms add wall contact, in-pipe hydrodynamics and currents; optionally an external rotor
+acceleration ω̇_ext (n, rad/s², added to the rotor lag: an ESC/speed-loop disturbance, used by
+:mod:`mauv.sim.disturbance` for Monte-Carlo truths).
 
     M ν̇ = τ_thrusters(ω, ν) + τ_lift(ν) + τ_ext − C(ν)ν − D(ν)ν − g(q)   (Fossen; thesis eq. 5.40)
     ṗ = R(q) ν₁,  q̇ = ½ q ⊗ [0, ν₂]                                 (ERRATA eq. 5.41, 6.13)
-    ω̇ = (ω_sp(throttle·V_bus) − ω)/τ,  q̇_charge = I_battery           (eqs. 5.25–5.27, 5.33)
+    ω̇ = (ω_sp(throttle·V_bus) − ω)/τ + ω̇_ext,  q̇_charge = I_battery   (eqs. 5.25–5.27, 5.33)
 
 Integrated by fixed-step RK4 (default 1 kHz) with the quaternion renormalised after each step.
 """
@@ -58,8 +60,8 @@ def mass_matrix(vp: VehicleParams):
     return vp.m_rb + vp.m_a
 
 
-def plant_derivative(vp: VehicleParams, x: PlantState, throttle, wrench_ext):
-    """ẋ = f(x, u, τ_ext) and the signals that describe x (see module docstring).
+def plant_derivative(vp: VehicleParams, x: PlantState, throttle, wrench_ext, rotor_accel_ext=None):
+    """ẋ = f(x, u, τ_ext[, ω̇_ext]) and the signals that describe x (see module docstring).
 
     Returns ``(PlantState of derivatives, outputs dict)``.
     """
@@ -100,7 +102,8 @@ def plant_derivative(vp: VehicleParams, x: PlantState, throttle, wrench_ext):
         position=quat.rotate(x.attitude, nu[..., :3]),
         attitude=quat.derivative(x.attitude, nu[..., 3:]),
         velocity=nu_dot,
-        rotor_speed=thrusters.rotor_acceleration(tp, omega_sp, omega),
+        rotor_speed=thrusters.rotor_acceleration(tp, omega_sp, omega)
+        + (0.0 if rotor_accel_ext is None else rotor_accel_ext),
         charge=i_bus,
     )
     p_elec = v_motor * i_motor
@@ -133,12 +136,12 @@ def plant_derivative(vp: VehicleParams, x: PlantState, throttle, wrench_ext):
     return deriv, outputs
 
 
-def plant_step(vp: VehicleParams, x: PlantState, throttle, wrench_ext, dt):
+def plant_step(vp: VehicleParams, x: PlantState, throttle, wrench_ext, dt, rotor_accel_ext=None):
     """One RK4 step of the plant with inputs held (zero-order hold); quaternion renormalised.
 
     Returns ``(x_{k+1}, outputs_k)`` where the outputs describe x_k and the inputs u_k.
     """
-    new, outputs = rk4_step(lambda s: plant_derivative(vp, s, throttle, wrench_ext), x, dt)
+    new, outputs = rk4_step(lambda s: plant_derivative(vp, s, throttle, wrench_ext, rotor_accel_ext), x, dt)
     return replace(new, attitude=quat.normalize(new.attitude)), outputs
 
 
