@@ -123,6 +123,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mauv.core import linalg
 from mauv.core import quaternion as quat
 from mauv.core.block import Block
 from mauv.core.pytree import pytree_dataclass, replace, static_field
@@ -271,7 +272,7 @@ def harmonic_features(bearings, mask, n_rings: int):
     A = jnp.stack(cols, axis=-1)  # (K, n, 5)
     AtA = jnp.einsum("kni,kn,knj->kij", A, w, A) + 1e-12 * jnp.eye(A.shape[-1])
     Atb = jnp.einsum("kni,kn,kn->ki", A, w, theta)
-    coef = jnp.linalg.solve(AtA, Atb[..., None])[..., 0]
+    coef = jax.vmap(linalg.ldl_solve)(AtA, Atb)  # SPD normal equations; no LAPACK in the loop
     return coef[:, 1:3].reshape(-1), jnp.sum(w, axis=1)
 
 

@@ -35,6 +35,8 @@ from typing import Any, Callable
 import jax
 import jax.numpy as jnp
 
+from mauv.core import linalg
+
 # --- reason codes (bit mask; 0 = reliable) -----------------------------------------------------
 
 OK = 0
@@ -309,7 +311,7 @@ def levenberg_marquardt(
         H = J.T @ (w[:, None] * J)
         g = J.T @ (w * r)
         A = H + lam * jnp.diag(jnp.diag(H)) + 1e-12 * (jnp.trace(H) / n_params + 1e-300) * jnp.eye(n_params)
-        delta = -jnp.linalg.solve(A, g)
+        delta = -linalg.ldl_solve(A, g)  # A SPD (damped normal equations); no LAPACK in the loop
         delta = jnp.where(jnp.all(jnp.isfinite(delta)), delta, zero)
         theta_new = retract(theta, delta)
         cost_old = robust_cost(r, m, tau, penalty, redescend)
@@ -371,7 +373,7 @@ def covariance(info, sigma):
     """σ² (JᵀWJ)⁻¹ (Gauss–Newton covariance of the parameters for bearing noise σ rad)."""
     k = info.shape[-1]
     scale = jnp.trace(info) / k
-    inv = jnp.linalg.inv(info + 1e-14 * (scale + 1e-300) * jnp.eye(k))
+    inv = linalg.inv(info + 1e-14 * (scale + 1e-300) * jnp.eye(k))
     return sigma**2 * inv
 
 

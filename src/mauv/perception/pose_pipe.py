@@ -40,6 +40,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
+from mauv.core import linalg
 from mauv.core.pytree import pytree_dataclass
 from mauv.perception import pose_common as pc
 from mauv.perception import rays
@@ -159,7 +160,7 @@ def _kasa_centre(points, mask, axis):
     A = jnp.where(mask[:, None], A, 0.0)
     rhs = jnp.where(mask, xi * xi + eta * eta, 0.0)
     N = A.T @ A
-    sol = jnp.linalg.solve(N + 1e-15 * (jnp.trace(N) + 1e-300) * jnp.eye(3), A.T @ rhs)
+    sol = linalg.ldl_solve(N + 1e-15 * (jnp.trace(N) + 1e-300) * jnp.eye(3), A.T @ rhs)
     ok = (jnp.sum(mask) >= 3) & jnp.all(jnp.isfinite(sol))
     return jnp.where(ok, sol[0] * e1 + sol[1] * e2, 0.0)
 
