@@ -280,13 +280,12 @@ def lower_batch(
     """The ``jax.stages.Lowered`` program :func:`simulate_batch` would compile for these arguments
     (for inspection: ``.as_text()`` is its StableHLO, e.g. to check it has no LAPACK custom calls,
     :mod:`mauv.core.linalg`)."""
-    params = _by_block(system, params, "params", require_all=True)
-    initial_states = _by_block(system, initial_states or {}, "initial_states", require_all=False)
-    n_records = round(duration_s / system.base_dt) // log_every
+    params, initial_states, n_records = _prepare(system, params, duration_s, log_every, initial_states)
     return _compiled(system, n_records, log_every, frozenset(shared)).lower(params, keys, initial_states)
 
 
-def _simulate(system, params, duration_s, key, log_every, initial_states, shared, progress=None) -> SimResult:
+def _prepare(system, params, duration_s, log_every, initial_states):
+    """Checked ``(params, initial_states)`` by block and the number of records of a run."""
     params = _by_block(system, params, "params", require_all=True)
     initial_states = _by_block(system, initial_states or {}, "initial_states", require_all=False)
     n_ticks = round(duration_s / system.base_dt)
@@ -295,7 +294,11 @@ def _simulate(system, params, duration_s, key, log_every, initial_states, shared
             f"duration_s={duration_s} is {n_ticks} ticks of {system.base_dt} s, which must be a positive "
             f"multiple of log_every={log_every}"
         )
-    n_records = n_ticks // log_every
+    return params, initial_states, n_ticks // log_every
+
+
+def _simulate(system, params, duration_s, key, log_every, initial_states, shared, progress=None) -> SimResult:
+    params, initial_states, n_records = _prepare(system, params, duration_s, log_every, initial_states)
     run = _compiled(system, n_records, log_every, shared)
     _progress_hook[0] = progress
     try:
