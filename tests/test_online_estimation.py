@@ -223,6 +223,10 @@ def test_parameters_unbiased_and_not_over_confident_over_a_batch(r1_params, cons
       the samples after 10 s (the first thrust phase, 3–10 s, is the EKF transient from draws up to
       ~100 % wrong), and its time average inside the two-sided band.
 
+    * the full NEES (position, attitude, velocity, rotors, Φ: dof 18), time-averaged after 10 s,
+      inside the per-sample two-sided 95 % band: the truth carries the filter's process noise
+      (``disturbance="matched"``); with a noise-free truth the unexcited axes made it ≈ 8.
+
     The full two-sided criterion (full error state and Φ, 50 × 60 s) is benchmarks/estimate_nees.sh;
     with 8 members the lower bound (0.86) is crossed for a few samples in the coasts, where Φ
     gains no information (docs/hybrid_ekf.md).
@@ -238,6 +242,10 @@ def test_parameters_unbiased_and_not_over_confident_over_a_batch(r1_params, cons
     assert lo <= avg.mean() <= hi, (avg.mean(), lo, hi)
     z = (batch.signals["estimator.params"][:, -1] - setup.phi_true) / batch.signals["estimator.params_std"][:, -1]
     assert np.all(np.abs(z.mean(0)) < 3.0 / np.sqrt(members)), z
+    dof = len(setup.filt.truth_indices)
+    lo_full, hi_full = chi2.ppf([0.025, 0.975], members * dof) / members
+    full = batch.signals["monitor.nees"].mean(0)[batch.time >= 10.0]
+    assert lo_full <= full.mean() <= hi_full, (full.mean(), lo_full, hi_full)
 
 
 def test_batched_estimation_has_no_lapack_call(r1_params, consumer):

@@ -100,8 +100,10 @@ class Tuning:
     parameters apart from Φ), so the true ν̇ model error is only the integration step and the
     command held over 4 ms; ``accel_psd`` = ``angular_psd`` = 1e-8 are a numerical floor, not a
     disturbance model. A real vehicle (currents, unmodelled hydrodynamics) needs them raised to its
-    disturbance level; the earlier 1e-4 / 1e-2 made every velocity and rate over-conservative here
-    (mean z² 0.2–0.8), because the simulated truth has no such disturbance. ``accel_extra_std`` = 0:
+    disturbance level; with a noise-free truth the earlier 1e-4 / 1e-2 made every velocity and rate
+    over-conservative (mean z² 0.2–0.8). The Monte-Carlo truth now carries these PSDs (and
+    ``rotor_psd_independent``) itself (``build_setup(disturbance="matched")``), so whatever values
+    are chosen here are what the NEES test checks. ``accel_extra_std`` = 0:
     it stood for the accelerometer's cross-axis errors, now states (IMU NIS 2.7 → 6.0 of 6).
     ``attitude_std`` (rad), ``velocity_std`` (m/s, rad/s), ``position_std`` (m), ``rotor_std``
     (rad/s; the rotors start stopped and the first telemetry sample pins them): initial 1σ.
