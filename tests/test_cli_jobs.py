@@ -20,6 +20,7 @@ runner = CliRunner()
         (["estimate", "--monte-carlo", "1"], "at least 2"),
         (["estimate", "--initial-error", "-1.5"], "initial_error must be in"),
         (["estimate", "--parameters", "d_quad_u,warp_drive"], "warp_drive"),
+        (["estimate", "--truth-noise", "gaussian"], "truth_noise must be"),
     ],
 )
 def test_bad_options_fail_fast_with_a_message(argv, expected, tmp_path):
