@@ -125,6 +125,27 @@ def test_imu_model_is_the_sensor_triad_model(r1_params, consumer):
         VehicleFilter(ACCEPT, r1_params.n_thrusters, triad_errors="white")
 
 
+def test_accelerometer_sees_the_model_error_acceleration(r1_params, consumer):
+    """With the 12-component IMU noise the accelerometer rows of M = ∂h/∂m for the model-error
+    acceleration w are those of the specific force f = ν̇₁ + ω̇ × r (+ terms without ν̇) in the
+    sensor frame: ∂f/∂w₁ = R(q_m)ᵀ, ∂f/∂w₂ = −R(q_m)ᵀ [r]× (triad errors zero); the gyro rows are
+    zero (it measures ω, not ω̇)."""
+    imu = consumer.imu.params()
+    filt = VehicleFilter(ACCEPT, r1_params.n_thrusters)
+    x = filt.join(jnp.zeros(3), quat.from_euler(0.2, -0.3, 1.1), jnp.array([0.9, 0.05, -0.02, 0.2, -0.4, 0.3]),
+                  jnp.zeros(24), jnp.array([700.0, 650.0, 600.0, 720.0]), jnp.asarray(true_parameters(r1_params, ACCEPT)))
+    jac = np.asarray(jax.jacfwd(lambda m: filt.imu_measurement(r1_params, imu, x, None, m))(jnp.zeros(12)))
+    np.testing.assert_array_equal(jac[:, :6], np.eye(6))
+    r_m = np.asarray(quat.rotation_matrix(jnp.asarray(imu.mount)))
+    lever = np.asarray(imu.lever_arm)
+    skew = np.array([[0, -lever[2], lever[1]], [lever[2], 0, -lever[0]], [-lever[1], lever[0], 0]])
+    np.testing.assert_allclose(jac[3:, 6:9], r_m.T, atol=1e-12)
+    np.testing.assert_allclose(jac[3:, 9:12], -r_m.T @ skew, atol=1e-12)
+    np.testing.assert_array_equal(jac[:3, 6:], 0.0)
+    np.testing.assert_allclose(filt.imu_measurement(r1_params, imu, x, None, jnp.zeros(12)),
+                               filt.imu_measurement(r1_params, imu, x, None, jnp.zeros(6)), rtol=0, atol=0)
+
+
 def test_excitation_keeps_r1_stable(r1_params):
     """The full manoeuvre (with doublets) in open loop: no tumbling, bounded speeds."""
     schedule = excitation_schedule(r1_params, 60.0, names=tuple(PARAMETERS))

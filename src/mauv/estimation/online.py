@@ -103,7 +103,9 @@ class Tuning:
     disturbance level; with a noise-free truth the earlier 1e-4 / 1e-2 made every velocity and rate
     over-conservative (mean z² 0.2–0.8). The Monte-Carlo truth now carries these PSDs (and
     ``rotor_psd_independent``) itself (``build_setup(disturbance="matched")``), so whatever values
-    are chosen here are what the NEES test checks. ``accel_extra_std`` = 0:
+    are chosen here are what the NEES test checks; the accelerometer's direct view of that noise
+    is part of its measurement noise (:func:`estimator_params`), which keeps the filter consistent
+    at realistic levels (1e-4 / 1e-2: docs/hybrid_ekf.md). ``accel_extra_std`` = 0:
     it stood for the accelerometer's cross-axis errors, now states (IMU NIS 2.7 → 6.0 of 6).
     ``attitude_std`` (rad), ``velocity_std`` (m/s, rad/s), ``position_std`` (m), ``rotor_std``
     (rad/s; the rotors start stopped and the first telemetry sample pins them): initial 1σ.
@@ -353,13 +355,17 @@ def estimator_params(
     rate_hz: float = 250.0,
     tuning: Tuning = Tuning(),
     initial_pose=None,
+    disturbance_rate_hz: float = 1000.0,
 ) -> EstimatorParams:
     """Prior, process and measurement noise from the suite's datasheet values and ``tuning``.
 
     Q (PSD): OCV hold error (``tuning.voltage_hold_std``)²/f_tel + telemetry voltage
     noise σ²/f_tel; rotor-model noise ``tuning.rotor_psd``; ν̇ model noise; bias random walks σ_b² (eq. 6.21); Φ walk. R (per sample): white noise
     σ_w²·f (eq. 6.22) + LSB²/12 for each sensor (accelerometer + ``accel_extra_std``²); the triad's
-    scale and cross-axis errors are states, not noise.
+    scale and cross-axis errors are states, not noise. The accelerometer also sees the ν̇ model
+    noise itself at its sampling instant: six more IMU noise components of variance
+    PSD·``disturbance_rate_hz`` (the rate at which that noise is independent — the simulated
+    truth's plant tick; :meth:`~mauv.estimation.parameters.VehicleFilter.imu_measurement`).
     Prior: pose and velocity from ``tuning``, biases from the turn-on σ, scale factors and
     cross-axis couplings from their datasheet 1σ, Φ from ``phi_std``. ``initial_pose`` = (position, attitude) of x̂₀.
     """
@@ -388,7 +394,8 @@ def estimator_params(
     f_imu = float(imu.rate_hz)
     r_gyro = float(gyro.noise_density) ** 2 * f_imu + _quantisation_var(gyro.lsb)
     r_acc = float(acc.noise_density) ** 2 * f_imu + _quantisation_var(acc.lsb) + tuning.accel_extra_std**2
-    r_imu = np.diag(np.r_[np.full(3, r_gyro), np.full(3, r_acc)])
+    w_var = np.r_[np.broadcast_to(np.asarray(tuning.accel_psd, float), 3), np.full(3, tuning.angular_psd)] * disturbance_rate_hz
+    r_imu = np.diag(np.r_[np.full(3, r_gyro), np.full(3, r_acc), w_var])
     mag = suite.magnetometer.params()
     r_mag = np.eye(3) * (float(mag.noise_std) ** 2 + _quantisation_var(mag.lsb) + (1e-9) ** 2)
     dp = suite.depth.params()
@@ -478,7 +485,7 @@ def build_setup(
     est = ParameterEstimator("estimator", rate_hz=rate_hz, filt=filt, sensors=used)
     eparams = estimator_params(
         filt, vp, suite, sparams, phi0, phi_std, rate_hz=rate_hz, tuning=tuning,
-        initial_pose=(start, np.array([1.0, 0.0, 0.0, 0.0])),
+        initial_pose=(start, np.array([1.0, 0.0, 0.0, 0.0])), disturbance_rate_hz=plant_rate_hz,
     )
     monitor = EstimationMonitor("monitor", rate_hz=rate_hz, filt=filt)
     schedule = excitation_schedule(vp, duration_s, filt.names)

@@ -383,11 +383,19 @@ class VehicleFilter:
         filter's b, S = diag(s), M (off-diagonal m) per triad; ``m`` (6) the white noise. ν̇ comes
         from the model, so the accelerometer depends on the rotor speeds and on Φ (thrust/drag);
         this is what makes the accelerometer informative about the parameters.
+
+        ``m`` may also be 12 long: then m[6:] is the model-error acceleration w (body ν̇, the
+        process noise of :attr:`~mauv.estimation.online.Tuning.accel_psd` / ``angular_psd``) at the
+        sampling instant, which the accelerometer sees directly (ν̇ + w, through the lever arm and
+        the mount: M = ∂h/∂m by autodiff). Without it a filter whose process noise is large
+        trusts the accelerometer as if ν̇ were known exactly.
         """
         _, q, nu, imu, _, _ = self.split(x)
         bg, ba, sa, sg = imu[0:3], imu[3:6], imu[6:9], imu[9:12]
         mg, ma = imu[12:18], imu[18:24]
         _, _, nu_dot = self.vehicle_derivative(vp, x)
+        if m.shape[0] == 12:
+            nu_dot, m = nu_dot + m[6:], m[:6]
         gyro, accel = true_imu(imu_params, nu, nu_dot, q)
         gyro = (1.0 + sg) * (gyro + cross_axis(mg) @ gyro) + bg
         accel = (1.0 + sa) * (accel + cross_axis(ma) @ accel) + ba
