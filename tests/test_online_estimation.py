@@ -121,7 +121,9 @@ def test_imu_model_is_the_sensor_triad_model(r1_params, consumer):
     assert [schmidt.error_names[i] for i in np.flatnonzero(schmidt.consider_mask)][::5] == [
         "gyro_scale_x", "gyro_cross_yx", "accel_cross_xz"]
     assert not VehicleFilter(ACCEPT, r1_params.n_thrusters, triad_errors="estimate").consider_mask.any()
-    with pytest.raises(ValueError, match="triad_errors: got 'white': allowed consider, estimate"):
+    tilt = VehicleFilter(ACCEPT, r1_params.n_thrusters, triad_errors="consider_tilt")  # the level-degenerate pair
+    assert [tilt.error_names[i] for i in np.flatnonzero(tilt.consider_mask)] == ["accel_cross_xz", "accel_cross_yz"]
+    with pytest.raises(ValueError, match="triad_errors: got 'white': allowed consider, consider_tilt, estimate"):
         VehicleFilter(ACCEPT, r1_params.n_thrusters, triad_errors="white")
 
 

@@ -94,7 +94,9 @@ class Tuning:
     constants; 2e-3 was needed only while the IMU triad errors were white noise, to mask the
     over-confidence they caused). ``scale_walk``: random walk of the accelerometer scale factors
     (1/√s). ``triad_errors``: the gyro scale and both cross-axis couplings ``"estimate"``d
-    (default) or as Schmidt ``"consider"`` states (:class:`~mauv.estimation.parameters.VehicleFilter`).
+    (default), as Schmidt ``"consider"`` states, or estimated but for the accelerometer's m_xz,
+    m_yz, which level gravity confounds with the x, y biases (``"consider_tilt"``;
+    :class:`~mauv.estimation.parameters.VehicleFilter`).
 
     Defaults of the model-error terms: the estimator's model IS the plant (same code, same
     parameters apart from Φ), so the true ν̇ model error is only the integration step and the

@@ -54,7 +54,12 @@ Each starts at 0 with its datasheet 1σ as prior (the same 1σ the sensor blocks
   (:attr:`VehicleFilter.consider_mask`; in P, never corrected, :func:`mauv.estimation.hybrid_ekf.update`):
   safe against the bilinear-EKF drift that had an estimated gyro scale wander by several σ at
   rest (∂h/∂s_g = ω̂ is then pure estimation noise), but the never-learnt accelerometer cross-axis
-  terms kept Φ's σ about 35 % wider than its errors (Φ z² 0.3–0.4).
+  terms kept Φ's σ about 35 % wider than its errors (Φ z² 0.3–0.4). ``"consider_tilt"``
+  estimates all of them but the two accelerometer couplings m_xz, m_yz (:data:`TILT_PAIR_NAMES`),
+  which are consider states: at level they add g·m to the x, y biases, so only the pitch-ups tell
+  them apart, and estimated the pair ends over-confident (z² ≈ 11 for b_x and m_xz over 10 × 60 s;
+  as consider states 1.1 and 1.2) — but over 50 × 60 s the Φ NEES was then inside its band for
+  90 % of the samples instead of 99 %, so it is not the default (docs/hybrid_ekf.md).
 
 Rotor speeds ω (rad/s, one per thruster) are states driven by the input u = [throttle command
 (n_rot, the controller's own output, −1…1) | pack open-circuit voltage OCV (V)] through the
@@ -141,7 +146,11 @@ N_IMU_WALK = 9  # of which random walks with process noise: the biases and the a
 IMU_ERROR_SLICE = slice(12, 12 + N_IMU_ERROR)
 CONSIDER_SLICE = slice(12 + N_IMU_WALK, 12 + N_IMU_ERROR)
 """Error-state components of s_g, m_g, m_a (the consider states with ``triad_errors="consider"``)."""
-TRIAD_ERRORS = ("consider", "estimate")
+TILT_PAIR_NAMES = ("accel_cross_xz", "accel_cross_yz")
+"""The accelerometer couplings that a level vehicle cannot tell from the x, y biases (sensor z reads
+±g at level, so m_xz·g and m_yz·g add to b_x, b_y): Schmidt consider states with
+``triad_errors="consider_tilt"``."""
+TRIAD_ERRORS = ("consider", "consider_tilt", "estimate")
 TRUTH_SLICE = slice(0, 12)
 """Error-state components whose truth the plant logs: position, attitude, velocity (not biases);
 the rotor speeds (:attr:`VehicleFilter.rotor_error_slice`) are logged too."""
@@ -293,11 +302,13 @@ class VehicleFilter:
 
     @property
     def consider_mask(self) -> np.ndarray:
-        """Bool per error component: the Schmidt consider states (s_g, m_g, m_a unless
-        ``triad_errors="estimate"``)."""
+        """Bool per error component: the Schmidt consider states (s_g, m_g, m_a with
+        ``triad_errors="consider"``, m_a,xz and m_a,yz with ``"consider_tilt"``, none with ``"estimate"``)."""
         mask = np.zeros(self.n_error, bool)
         if self.triad_errors == "consider":
             mask[CONSIDER_SLICE] = True
+        elif self.triad_errors == "consider_tilt":
+            mask[[KINEMATIC_NAMES.index(name) for name in TILT_PAIR_NAMES]] = True
         return mask
 
     @property
