@@ -5,7 +5,7 @@ from __future__ import annotations
 import jax
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from scipy.optimize import linprog
 
@@ -83,6 +83,7 @@ def test_allocation_matches_the_plant_wrench(tp):
     pitch=st.floats(-1.5, 1.5),
     yaw=st.floats(-1.5, 1.5),
 )
+@example(surge=-4.0, roll=0.0, pitch=1.2578125, yaw=1.1484375)
 def test_saturated_priorities_match_the_lexicographic_lp(tp, limits, mix, surge, roll, pitch, yaw):
     request = np.array([surge, roll, pitch, yaw])
     out = mix(request, *limits)
@@ -97,8 +98,11 @@ def test_saturated_priorities_match_the_lexicographic_lp(tp, limits, mix, surge,
     np.testing.assert_allclose(achieved[2:], lam * request[2:], rtol=1e-9, atol=1e-8)
     assert lam == pytest.approx(_max_pitch_yaw_scale(a, request, lo, hi), abs=1e-7)
     # priority 2 and 3: no smaller roll error given pitch and yaw, then no smaller surge error
+    # atol 1e-6 N·m: HiGHS holds the fixed pitch/yaw rows only to its feasibility tolerance (1e-7),
+    # which moves the reference roll error by that order (found: 1.8e-7 N·m at surge −4 N, pitch
+    # 1.258, yaw 1.148 N·m; the pinned example below)
     roll_error = _best_error(a, 1, request[1], [2, 3], achieved[2:], lo, hi)
-    assert abs(achieved[1] - request[1]) <= roll_error + 1e-7
+    assert abs(achieved[1] - request[1]) <= roll_error + 1e-6
     surge_error = _best_error(a, 0, request[0], [1, 2, 3], achieved[1:], lo, hi)
     assert abs(achieved[0] - request[0]) <= surge_error + 1e-6
 
