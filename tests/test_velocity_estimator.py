@@ -229,3 +229,105 @@ def test_a_fix_free_along_its_axis_does_not_pull_the_estimate_along_it(truth, r1
     assert np.mean(full["position"][late, 0] - x_true) > 0.45
     assert np.max(np.abs(free["position"][late, 1:] - truth["position"][late, 1:])) < 2.5 * FIX_NOISE
     assert np.sqrt(np.mean((free["velocity"][late, 0] - truth["velocity"][late, 0]) ** 2)) < 0.07
+
+
+FREE_X = VelocityEstimator("velocity", use_position=True, position_free_axis=True)
+
+
+def test_free_axis_fixes_leave_the_along_position_to_dead_reckoning(truth, r1_params):
+    """With fixes free along x, nothing but the prediction moves the x position: after the first
+    fix, x_k = x_{k−1} + (R(q̂_k) ν̂_{k−1})_x Δt at every IMU step, to rounding (the accelerometer,
+    depth and radial-fix updates would otherwise move it through their cross-covariances with the
+    velocity — the 21 % along-pipe lag of the perception mission, docs/perception.md). The same
+    fixes taken as full fixes (or free along x through the covariance alone, as before) break the
+    identity by centimetres."""
+    t, inputs = _sensor_inputs(truth, seed=4)
+    inputs = dict(inputs, position_axis=np.tile([1.0, 0.0, 0.0], (N, 1)))
+    p = _params(r1_params)
+    out = _run(FREE_X, p, inputs, t)
+    rot = np.asarray(jax.vmap(quat.rotation_matrix)(jnp.asarray(inputs["attitude"])))
+    pred = out["position"][:-1, 0] + np.einsum("kj,kj->k", rot[1:, 0], out["velocity"][:-1]) / RATE
+    k0 = int(np.argmax(inputs["position_count"] > 0)) + 1
+    np.testing.assert_allclose(out["position"][k0 + 1:, 0], pred[k0:], rtol=0, atol=1e-9)
+    sx = out["position_std"][k0:, 0]  # no information along x: σ only grows (to 1e-3 of itself: the
+    assert np.all(sx >= 0.999 * np.maximum.accumulate(sx))  # prediction's u–x correlation can trim it)
+    full = _run(WITH_FIXES, p, inputs, t)
+    pred_full = full["position"][:-1, 0] + np.einsum("kj,kj->k", rot[1:, 0], full["velocity"][:-1]) / RATE
+    assert np.max(np.abs(full["position"][k0 + 1:, 0] - pred_full[k0:])) > 1e-3
+
+
+def test_along_fixes_are_fused_with_their_sigma_and_gated(truth, r1_params):
+    """Fixes free along x except every fifth one, which also measures x with σ_a = 5 mm (the
+    landmark of a perception fix; the noise drawn with that σ): right after each landmark the x
+    error over the filter's σ has an RMS within [0.6, 1.4] (an honest σ); one landmark 0.3 m off
+    (60σ_a) is rejected by the 4σ gate — counted, the x estimate does not jump — and every other
+    one is accepted. A landmark fix whose radial part is not measured (``position_radial`` 0)
+    leaves the radial position alone."""
+    t, inputs = _sensor_inputs(truth, seed=5)
+    rng = np.random.default_rng(5)
+    count, stamp = inputs["position_count"], inputs["position_stamp"]
+    new = np.flatnonzero(np.diff(np.concatenate([[0.0], count])) > 0)
+    sigma_a = 0.005
+    landmark = np.zeros(N, bool)
+    pos = inputs["position"].copy()
+    along_std, radial = np.zeros(N), np.ones(N)
+    outlier_at = None
+    for j, i in enumerate(new):
+        end = new[j + 1] if j + 1 < len(new) else N
+        if j % 5 == 4:
+            k = int(round(stamp[i] * RATE))
+            pos[i:end, 0] = truth["position"][k, 0] + sigma_a * rng.standard_normal()
+            along_std[i:end] = sigma_a
+            landmark[i] = True
+            if j == 5 * 30 - 1:  # one far-off landmark late in the run
+                pos[i:end, 0] += 0.3
+                outlier_at = i
+            if j % 10 == 9:  # half of them without a radial measurement: radial part garbage
+                pos[i:end, 1:] += 0.5
+                radial[i:end] = 0.0
+    assert outlier_at is not None
+    inputs = dict(inputs, position=pos, position_axis=np.tile([1.0, 0.0, 0.0], (N, 1)), position_axis_std=along_std,
+                  position_radial=radial)
+    block = VelocityEstimator("velocity", use_position=True, position_free_axis=True, along_fix=True)
+    out = _run(block, _params(r1_params), inputs, t)
+    assert out["landmarks_rejected"][-1] == 1.0
+    assert out["landmarks_accepted"][-1] == landmark.sum() - 1
+    assert abs(out["position"][outlier_at, 0] - out["position"][outlier_at - 1, 0]) < 0.01
+    after = np.flatnonzero(landmark)
+    after = after[(after != outlier_at) & (t[after] > 4.0)]
+    z = (out["position"][after, 0] - truth["position"][after, 0]) / out["position_std"][after, 0]
+    assert 0.6 <= np.sqrt(np.mean(z**2)) <= 1.4, z
+    assert np.max(np.abs(out["position"][N // 4:, 1:] - truth["position"][N // 4:, 1:])) < 3 * FIX_NOISE
+    with pytest.raises(ValueError, match="along_fix needs"):
+        VelocityEstimator("velocity", use_position=True, along_fix=True)
+
+
+def test_accelerometer_gate_skips_an_impulse_but_not_a_lasting_change(truth, r1_params):
+    """A wall-contact impulse the model cannot know (+3 m/s² on x for 3 IMU samples at 10 s, the
+    vehicle's true motion unchanged) moves the surge of the ungated estimator by the impulse's
+    3·3/250 = 36 mm/s through d and the model slope; with the χ²(3) 99.9 % gate the samples are
+    skipped (surge change < 5 mm/s) and counted. An offset that lasts longer than
+    accel_gate_max_rejects samples is accepted again after them (the gate cannot lock out a real
+    change): then every sample is taken until one passes the gate again."""
+    t, inputs = _sensor_inputs(truth, seed=6)
+    inputs = dict(inputs, position_axis=np.tile([1.0, 0.0, 0.0], (N, 1)))
+    k = int(10.0 * RATE)
+    spike = inputs["accel"].copy()
+    spike[k:k + 3, 0] += 3.0
+    p = _params(r1_params)
+    gated = VelocityEstimator("velocity", use_position=True, position_free_axis=True, accel_gate_nis=16.27)
+    plain = _run(FREE_X, p, dict(inputs, accel=spike), t)
+    ref = _run(gated, p, inputs, t)
+    out = _run(gated, p, dict(inputs, accel=spike), t)
+    win = slice(k + 3, k + 10)
+    assert np.max(np.abs(plain["velocity"][win, 0] - ref["velocity"][win, 0])) > 0.015
+    assert np.max(np.abs(out["velocity"][win, 0] - ref["velocity"][win, 0])) < 0.005
+    assert np.max(out["accel_rejects"][k:k + 3]) >= 3
+    step = inputs["accel"].copy()
+    step[k:, 0] += 3.0  # a lasting offset
+    held = _run(gated, p, dict(inputs, accel=step), t)
+    m = gated.accel_gate_max_rejects
+    np.testing.assert_array_equal(held["accel_rejects"][k + m - 1:k + m + 50], m)  # then it takes them all
+    assert abs(held["velocity"][k + m + 50, 0] - ref["velocity"][k + m + 50, 0]) > 0.02
+    with pytest.raises(ValueError, match="accel_gate_nis"):
+        VelocityEstimator("velocity", accel_gate_nis=-1.0)

@@ -20,7 +20,8 @@ thesis eq. 5.40, Fossen 2011 eq. 7.190), so the estimator's model is the plant m
 Its Jacobian J = ∂a_m/∂ν₁ comes from ``jax.jacfwd``. Discretisation: x ← x + f(x)Δt,
 Φ = I + AΔt (A the Jacobian of f) except the exact decay e^{−Δt/τ_d}.
 
-Measurements (Joseph-form updates, :func:`mauv.estimation.attitude._kalman`):
+Measurements (Joseph-form updates, :func:`mauv.estimation.attitude._kalman`, or
+:func:`_kalman_consider` with ``position_free_axis``):
 
 - accelerometer, every IMU sample: z = R_m f̃ + g R(q̂)ᵀe_z − ω̂×(ω̂×r) = ν̇₁ + ω×ν₁ + b + n
   (specific force, ERRATA eq. 6.20, with gravity and the centripetal lever-arm term removed);
@@ -31,8 +32,31 @@ Measurements (Joseph-form updates, :func:`mauv.estimation.attitude._kalman`):
   (latency), so h = p − R(q̂) ν₁ (t − stamp), H = [−R(q̂)(t − stamp), 0, 0, I]. A fix that carries
   no information along one direction (``position_free_axis``: the structured-light pipe fix
   measures the radial offset, not the position along the pipe, and names that axis a) gets the
-  covariance σ²(I − aaᵀ) + σ_free² aaᵀ with σ_free = :data:`FREE_AXIS_STD_M`, so it updates
-  nothing along a; a zero axis means a full fix.
+  covariance σ²(I − aaᵀ) + σ_free² aaᵀ with σ_free = :data:`FREE_AXIS_STD_M`; a zero axis means
+  a full fix. With ``along_fix`` a delivery may also measure along a (input
+  ``position_axis_std`` > 0: a landmark of that 1σ) or not measure across it
+  (``position_radial`` 0): R = σ_r²(I − aaᵀ) + σ_a² aaᵀ, σ_free for what it does not measure.
+
+Free-axis fixes (``position_free_axis``). Between landmarks nothing measures the position along a
+or the surge, and two couplings of the full filter dominate (docs/estimation.md, measured):
+(1) every update that does not measure the position still moves it through the cross-covariance
+P_pν that ṗ = R(q̂)ν₁ builds (≈ 3 s × P_uu): each accelerometer, depth and radial-fix update moved
+the along-pipe position by ≈ 3 s × its velocity correction — the 21 % along-pipe lag of the
+perception mission; (2) the accelerometer update infers the surge through the model's damping
+slope ∂a_m/∂u, turning the accelerometer's residual bias into a surge error δa/|∂a_m/∂u| (8 %) and
+a measured deceleration at a wall contact into a *faster* surge. So in this mode the gain of an
+update is K' = M K (:func:`_kalman_consider`), M removing what the update does not measure: the
+accelerometer moves neither p nor u, the depth not p_n, p_e, the radial fix not p along a, an
+along-only fix not p across a; the Joseph form keeps P the exact covariance of that gain. The
+position along a is then exactly the integral of R(q̂)ν₁ until a landmark.
+
+Landmarks (``along_fix``): an along-axis fix whose innovation a·y exceeds
+:data:`LANDMARK_GATE_SIGMA` (4) σ of aᵀSa is rejected (the along part only; counted): a wrong map
+match lies a pipe end (≥ 1 m in the lab) away, a right one outside 4σ with probability 6·10⁻⁵.
+
+Accelerometer gate (``accel_gate_nis``, a χ²(3) threshold; None: off): a sample whose innovation
+NIS exceeds it is skipped — an impulse the model cannot know, a wall contact — at most
+``accel_gate_max_rejects`` in a row, then every sample is taken until one passes again.
 
 Observability. Position fixes make ν₁ observable (p integrates R ν₁) and, with them, b and d.
 Without fixes the accelerometer only sees ν̇₁ + ω×ν₁ + b: a constant velocity error is invisible
@@ -44,7 +68,9 @@ Depth makes the heave component (through R(q̂)) partly observable.
 Outputs: ``velocity`` (3, body, surge first), ``velocity_std`` (3), ``position`` (3, NED),
 ``position_std`` (3), ``accel_bias`` (3), ``disturbance`` (3, d), and for velocity-aided attitude
 estimation ``kinematic_accel`` = a_m(ν̂₁) + ω̂×ν̂₁ (3, body, m/s², the *model* part only, so a tilt
-error in the accelerometer cannot feed back through it) with ``kinematic_accel_std`` (3).
+error in the accelerometer cannot feed back through it) with ``kinematic_accel_std`` (3);
+``landmarks_accepted``, ``landmarks_rejected``, ``landmark_nis`` (the gate of ``along_fix``) and
+``accel_rejects`` (samples skipped in a row by the accelerometer gate).
 """
 
 from __future__ import annotations
@@ -59,6 +85,7 @@ import numpy as np
 
 from mauv.core import quaternion as quat
 from mauv.core.block import Block
+from mauv.core.linalg import ldl_pivots, ldl_solve
 from mauv.core.pytree import pytree_dataclass
 from mauv.estimation.attitude import _kalman, covariance_fault, describe_covariance_fault
 from mauv.vehicle.params import VehicleParams
@@ -78,6 +105,9 @@ ERROR_STATES = (
 _INPUT_NAMES = ("accel", "rotor_speed", "depth", "position", "attitude")
 #: 1σ (m) given to a position fix along the axis it does not measure (``position_free_axis``).
 FREE_AXIS_STD_M = 1e3
+#: Gate (σ) of an along-axis fix (``along_fix``): rejected when its innovation exceeds this many σ
+#: of its predicted spread (module docstring, "Landmarks").
+LANDMARK_GATE_SIGMA = 4.0
 _V, _D, _B, _P = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)
 
 
@@ -237,7 +267,8 @@ def model_acceleration(vp: VehicleParams, velocity, rates, attitude, rotor_speed
 @pytree_dataclass
 class VelocityEstimatorState:
     """x (12) = [ν₁, d, b, p], cov (12×12), the counts last seen, ``started`` (first position fix
-    seen: p is then initialised from it), ``fault`` (latched input fault)."""
+    seen: p is then initialised from it), ``fault`` (latched input fault), and for ``along_fix``
+    the along-axis fixes accepted and rejected by the gate and the last one's NIS."""
 
     x: Array
     cov: Array
@@ -246,6 +277,36 @@ class VelocityEstimatorState:
     position_count: Array
     started: Array
     fault: Array
+    landmarks_accepted: Array
+    landmarks_rejected: Array
+    landmark_nis: Array
+    accel_rejects: Array
+
+
+def _kalman_consider(cov, h, r, y, keep):
+    """Joseph-form update whose gain leaves some state directions unchanged: K' = M K with
+    K = P Hᵀ S⁻¹ and ``keep`` M (12×12, the identity minus the projector on the directions kept
+    out), P⁺ = (I − K'H) P (I − K'H)ᵀ + K' R K'ᵀ — the Joseph form is the exact covariance of any
+    gain, so P stays consistent (the untouched directions are treated like the "consider" states of
+    S. F. Schmidt's filter, Advances in Control Systems 3, 1966); P⁺ is symmetrised. Returns
+    (δx, P⁺, NIS yᵀS⁻¹y, ok); ``ok`` is False if S is not positive-definite."""
+    s = h @ cov @ h.T + r
+    ok = jnp.all(ldl_pivots(s) > 0)
+    s = jnp.where(ok, s, jnp.eye(s.shape[0]))
+    solved = ldl_solve(s, jnp.concatenate([h @ cov, y[:, None]], axis=1))
+    k = keep @ solved[:, :-1].T
+    ikh = jnp.eye(cov.shape[0]) - k @ h
+    cov_new = ikh @ cov @ ikh.T + k @ r @ k.T
+    return k @ y, 0.5 * (cov_new + cov_new.T), y @ solved[:, -1], ok
+
+
+def _frame_of(axis):
+    """Rows (a, b₁, b₂): an orthonormal frame whose first row is the unit ``axis`` (b₁ ⟂ a built from
+    the world axis least aligned with a, b₂ = a × b₁)."""
+    k = jnp.argmin(jnp.abs(axis))
+    b1 = jnp.cross(axis, jnp.eye(3)[k])
+    b1 = b1 / jnp.maximum(jnp.linalg.norm(b1), 1e-12)
+    return jnp.stack([axis, b1, jnp.cross(axis, b1)])
 
 
 @dataclass(frozen=True)
@@ -256,13 +317,20 @@ class VelocityEstimator(Block):
     ``accel`` (3, sensor frame), ``imu_count``; from telemetry ``rotor_speed`` (n); and, if the
     static flags ``use_depth`` / ``use_position`` are set, ``depth``, ``depth_count`` and
     ``position`` (3), ``position_count``, ``position_stamp``; with ``position_free_axis`` also
-    ``position_axis`` (3, NED: the direction the fix does not measure, module docstring).
+    ``position_axis`` (3, NED: the direction the fix does not measure, module docstring), and with
+    ``along_fix`` ``position_axis_std`` (m: > 0 when this fix measures along the axis too, a
+    landmark) and ``position_radial`` (0/1: its radial part is measured). Static tuning:
+    ``accel_gate_nis`` (χ²(3) threshold of the accelerometer gate, None: off) and
+    ``accel_gate_max_rejects`` (samples).
     """
 
     rate_hz: float | None = 250.0
     use_depth: bool = True
     use_position: bool = True
     position_free_axis: bool = False
+    along_fix: bool = False
+    accel_gate_nis: float | None = None
+    accel_gate_max_rejects: int = 25
     output_labels: dict = field(
         default_factory=lambda: {
             "velocity": ("u", "v", "w"), "velocity_std": ("u", "v", "w"),
@@ -274,6 +342,18 @@ class VelocityEstimator(Block):
         hash=False,
     )
 
+    def __post_init__(self) -> None:
+        gate = self.accel_gate_nis
+        if gate is not None and not (isinstance(gate, (int, float)) and math.isfinite(gate) and gate > 0):
+            raise ValueError(f"velocity estimator {self.name!r}: accel_gate_nis = {gate!r}: must be None or a "
+                             "positive number (a χ²(3) threshold, e.g. 16.27 for 99.9 %)")
+        if not (isinstance(self.accel_gate_max_rejects, int) and self.accel_gate_max_rejects >= 0):
+            raise ValueError(f"velocity estimator {self.name!r}: accel_gate_max_rejects = "
+                             f"{self.accel_gate_max_rejects!r}: must be an integer >= 0")
+        if self.along_fix and not (self.use_position and self.position_free_axis):
+            raise ValueError(f"velocity estimator {self.name!r}: along_fix needs use_position and position_free_axis "
+                             "(an along-axis fix is a free-axis fix that sometimes measures along its axis)")
+
     @property
     def inputs(self) -> tuple[str, ...]:  # type: ignore[override]
         names = ("attitude", "rates", "attitude_std", "accel", "imu_count", "rotor_speed")
@@ -283,6 +363,8 @@ class VelocityEstimator(Block):
             names += ("position", "position_count", "position_stamp")
             if self.position_free_axis:
                 names += ("position_axis",)
+                if self.along_fix:
+                    names += ("position_axis_std", "position_radial")
         return names
 
     def init(self, params: VelocityEstimatorParams, key) -> VelocityEstimatorState:
@@ -301,6 +383,10 @@ class VelocityEstimator(Block):
             position_count=jnp.zeros(()),
             started=jnp.asarray(False),
             fault=jnp.int32(0),
+            landmarks_accepted=jnp.zeros(()),
+            landmarks_rejected=jnp.zeros(()),
+            landmark_nis=jnp.zeros(()),
+            accel_rejects=jnp.zeros((), jnp.int32),
         )
 
     def step(self, p: VelocityEstimatorParams, s: VelocityEstimatorState, inputs, t):
@@ -357,7 +443,21 @@ class VelocityEstimator(Block):
         big_h = jnp.concatenate([jac + quat.skew(omega), eye3, eye3, z3], axis=1)
         tilt = jnp.linalg.norm(jnp.where(jnp.all(jnp.isfinite(inputs["attitude_std"])), inputs["attitude_std"][:2], 0.0))
         var = p.accel_noise**2 / dt + (p.gravity * tilt) ** 2 + p.accel_floor**2
-        dx, cov_u, _, ok = _kalman(cov_pred, big_h, var * eye3, z_acc - h_acc)
+        if self.position_free_axis:
+            keep_acc = jnp.diag(jnp.ones(12).at[_P].set(0.0).at[0].set(0.0))
+            dx, cov_u, nis_acc, ok = _kalman_consider(cov_pred, big_h, var * eye3, z_acc - h_acc, keep_acc)
+        else:
+            dx, cov_u, nis_acc, ok = _kalman(cov_pred, big_h, var * eye3, z_acc - h_acc)
+        accel_rejects = s.accel_rejects
+        if self.accel_gate_nis is not None:
+            # innovation gate (module docstring, "Accelerometer gate"): an impulse the model cannot
+            # know (a wall contact) is skipped, at most accel_gate_max_rejects samples in a row;
+            # then every sample is taken until one passes the gate again
+            large = nis_acc > self.accel_gate_nis
+            outlier = large & (s.accel_rejects < self.accel_gate_max_rejects)
+            ok = ok & ~outlier
+            count = jnp.where(large, jnp.minimum(s.accel_rejects + 1, self.accel_gate_max_rejects), 0)
+            accel_rejects = jnp.where(run, count, s.accel_rejects)
         x_upd = jnp.where(ok, x_pred + dx, x_pred)
         cov_upd = jnp.where(ok, cov_u, cov_pred)
         x = jnp.where(run, x_upd, x)
@@ -365,6 +465,7 @@ class VelocityEstimator(Block):
 
         faults = [~accel_ok & new_imu, ~rotor_ok, jnp.asarray(False), jnp.asarray(False), ~q_ok & new_imu]
         depth_count, position_count, started = s.depth_count, s.position_count, s.started
+        accepted, rejected, landmark_nis = s.landmarks_accepted, s.landmarks_rejected, s.landmark_nis
 
         # --- depth fix
         if self.use_depth:
@@ -374,7 +475,11 @@ class VelocityEstimator(Block):
             offset = (rot @ p.depth_lever_arm)[2]
             h_row = jnp.zeros((1, 12)).at[0, 11].set(1.0)
             y = jnp.where(depth_ok, inputs["depth"], 0.0) - (x[11] + offset)
-            dx, cov_u, _, ok = _kalman(cov, h_row, jnp.eye(1) * p.depth_noise**2, y[None])
+            if self.position_free_axis:
+                keep_d = jnp.diag(jnp.ones(12).at[9:11].set(0.0))
+                dx, cov_u, _, ok = _kalman_consider(cov, h_row, jnp.eye(1) * p.depth_noise**2, y[None], keep_d)
+            else:
+                dx, cov_u, _, ok = _kalman(cov, h_row, jnp.eye(1) * p.depth_noise**2, y[None])
             use = new_depth & depth_ok & ok
             x = jnp.where(use, x + dx, x)
             cov = jnp.where(use, cov_u, cov)
@@ -398,8 +503,39 @@ class VelocityEstimator(Block):
                 axis = jnp.where(jnp.all(jnp.isfinite(inputs["position_axis"])), inputs["position_axis"], 0.0)
                 norm = jnp.linalg.norm(axis)
                 axis = jnp.where(norm > 0.5, axis / jnp.where(norm > 0.5, norm, 1.0), 0.0)
-                r_pos = r_pos + (FREE_AXIS_STD_M**2 - p.position_noise**2) * jnp.outer(axis, axis)
-            dx, cov_u, _, ok = _kalman(cov, h_pos, r_pos, y)
+                free_axis = norm > 0.5
+                if self.along_fix:
+                    along_std = inputs["position_axis_std"]
+                    along = free_axis & jnp.isfinite(along_std) & (along_std > 0.0) & (along_std < FREE_AXIS_STD_M)
+                    along_std = jnp.where(along, along_std, FREE_AXIS_STD_M)
+                    radial = (inputs["position_radial"] > 0.5) | ~free_axis
+                else:
+                    along, along_std, radial = jnp.asarray(False), jnp.asarray(FREE_AXIS_STD_M), jnp.asarray(True)
+                # landmark gate: the along-axis innovation against its predicted 1σ (module docstring)
+                y_a = axis @ y
+                s_a = axis @ (h_pos @ cov @ h_pos.T) @ axis + along_std**2
+                nis_a = y_a**2 / s_a
+                accept = along & (nis_a <= LANDMARK_GATE_SIGMA**2)
+                # in the basis (a, b₁, b₂) the fix measures along a (a landmark) and/or across it
+                # (the radial fix); a direction it does not measure is left out of the update (its
+                # row of H is zero, its noise 1: no 10⁶ m² in S) and out of the gain on p (module
+                # docstring, "Free-axis fixes"): what the fix does not measure it must not move
+                basis = jnp.where(free_axis, _frame_of(axis), eye3)
+                measured = jnp.where(free_axis, jnp.stack([accept, radial, radial]), jnp.ones(3, bool))
+                h_b = jnp.where(measured[:, None], basis @ h_pos, 0.0)
+                y_b = jnp.where(measured, basis @ y, 0.0)
+                sig_b = jnp.where(free_axis, jnp.stack([along_std, p.position_noise, p.position_noise]), p.position_noise)
+                r_b = jnp.diag(jnp.where(measured, sig_b**2, 1.0))
+                keep_p = basis.T @ jnp.diag(measured.astype(float)) @ basis
+                keep = jnp.eye(12).at[_P, _P].set(keep_p)
+                dx, cov_u, _, ok = _kalman_consider(cov, h_b, r_b, y_b, keep)
+                ok = ok & (radial | accept)
+                landmark = new_fix & fix_ok & along
+                accepted = s.landmarks_accepted + jnp.where(landmark & accept & ok, 1.0, 0.0)
+                rejected = s.landmarks_rejected + jnp.where(landmark & ~accept, 1.0, 0.0)
+                landmark_nis = jnp.where(landmark, nis_a, s.landmark_nis)
+            else:
+                dx, cov_u, _, ok = _kalman(cov, h_pos, r_pos, y)
             use = new_fix & fix_ok & ok
             x = jnp.where(use, x + dx, x)
             cov = jnp.where(use, cov_u, cov)
@@ -416,6 +552,8 @@ class VelocityEstimator(Block):
             depth_count=jnp.asarray(depth_count, s.depth_count.dtype),
             position_count=jnp.asarray(position_count, s.position_count.dtype),
             started=started, fault=fault,
+            landmarks_accepted=accepted, landmarks_rejected=rejected, landmark_nis=landmark_nis,
+            accel_rejects=jnp.asarray(accel_rejects, jnp.int32),
         )
         std = jnp.sqrt(jnp.maximum(jnp.diagonal(cov), 0.0))
         nu_new = x[_V]
@@ -432,6 +570,10 @@ class VelocityEstimator(Block):
             "disturbance": x[_D],
             "kinematic_accel": a_k,
             "kinematic_accel_std": a_k_std,
+            "landmarks_accepted": accepted,
+            "landmarks_rejected": rejected,
+            "landmark_nis": landmark_nis,
+            "accel_rejects": accel_rejects.astype(float),
         }
         return new, outputs
 
@@ -452,7 +594,8 @@ def velocity_connections(
 ) -> dict[str, str]:
     """Connections of a :class:`VelocityEstimator` named ``name`` (``depth``/``position`` None: not
     used; build the block with ``use_depth``/``use_position`` to match; a block built with
-    ``position_free_axis`` also needs its ``position_axis`` connected)."""
+    ``position_free_axis`` also needs its ``position_axis`` connected, one with ``along_fix`` also
+    ``position_axis_std`` and ``position_radial``: see mauv.mission.runner._with_structured_light)."""
     c = {
         f"{name}.attitude": f"{attitude}.attitude",
         f"{name}.rates": f"{attitude}.rates",
