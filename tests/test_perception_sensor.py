@@ -60,7 +60,7 @@ def _run(f, params, p, q, p_est, q_est, seed=0):
     keys = jax.random.split(jax.random.key(seed), n + pad)
     axis0 = sensor.StructuredLightFix("position")._nominal_axis(params)
     out = f(params, cat(p), cat(q), cat(p_est), cat(q_est), axis0, keys, jnp.asarray(True))
-    return {k: np.asarray(v)[:n] for k, v in out.items()}
+    return {k: np.asarray(v)[:n] for k, v in out.items() if k != "memory"}
 
 
 def _straight_poses(rng, n, max_off=0.015, max_tilt=math.radians(8.0)):
@@ -215,9 +215,11 @@ def test_never_a_fix_in_a_bend_reducer_box_or_beyond_a_pipe_end(lab_with_box, me
         if k in ("arc", "cone", "box"):
             for frac in (0.2, 0.5, 0.8):
                 cases.append((f"{k}{i}@{frac}", i, frac * prims[i].length, sensor.NOT_STRAIGHT))
-    # camera in main_1 just before the bend: the far ring (≈ 74 mm ahead) falls beyond s = L
+    # camera in main_1 just before the bend: the far ring (≈ 74 mm ahead) falls beyond s = L, past
+    # even the tongue of light that stays on the torus (≈ 65 mm at the sides ⟂ the bend plane,
+    # mauv.perception.landmarks) — 30–60 mm before the end that tongue still makes a reliable pose
     L0 = prims[0].length
-    for ds in (0.03, 0.05, 0.06):
+    for ds in (0.004, 0.006, 0.008):
         cases.append((f"end-{ds}", 0, L0 - ds, pc.TOO_FEW_POINTS | pc.PARTIAL_ARC))
     p, q = zip(*[_camera_at(prims, i, s) for _, i, s, _ in cases])
     p, q = np.array(p), np.array(q)
@@ -246,12 +248,22 @@ def test_never_a_fix_in_a_bend_reducer_box_or_beyond_a_pipe_end(lab_with_box, me
     p_e, q_e = _camera_at(prims, 9, 0.2)
     m = _run(measure_batch, exact, p_t[None], q_t[None], p_e[None], q_e[None])
     assert not m["reliable"][0] and m["reason"][0] == sensor.ESTIMATE_NOT_STRAIGHT
+    # ... unless a straight parallel to the measured axis lies within MATCH_DISTANCE_M of the
+    # estimate: 0.1 m into the bend, with the right heading, the estimate matches main_1 and the
+    # radial fix is exact (its along component stays the estimate's); 0.5 m off the network it does not
+    p_e = prims[0].end + np.array([0.1, 0.0, 0.0]) - _rot(q_t) @ T_BC
+    far = p_e + np.array([0.0, 0.5, 0.0])
+    m = _run(measure_batch, exact, np.stack([p_t, p_t]), np.stack([q_t, q_t]), np.stack([p_e, far]), np.stack([q_t, q_t]))
+    assert m["reliable"][0] and m["primitive"][0] == 0
+    np.testing.assert_allclose(m["fix"][0], [p_e[0], p_t[1], p_t[2]], atol=2e-6)
+    assert not m["reliable"][1] and m["reason"][1] == sensor.ESTIMATE_NOT_STRAIGHT
 
 
 def test_light_into_a_tee_branch_is_dropped(lab_with_box, measure_batch):
     """Heading west in main_3 towards the tee, the far ring lands over the branch opening: exactly
-    the ring points inside the branch's water (analytic: x > 6, distance to the branch axis < r)
-    are missing, and the fix from the rest is still exact."""
+    the ring points more than τ inside the branch's water (analytic: x > 6, distance to the branch
+    axis < r − τ) are missing, the radial fix from the rest is still exact, and the opening's edge
+    is a landmark: the along component is within its bracket of the truth."""
     prims, geom = lab_with_box
     params = sensor.structured_light_params(geometry=geom, sigma_px=0.0)
     rig = sensor.R1_PIPE_RIG
@@ -259,7 +271,9 @@ def test_light_into_a_tee_branch_is_dropped(lab_with_box, measure_batch):
     p, q = np.array(p), np.array(q)
     m = _run(measure_batch, params, p, q, p, q)
     assert m["reliable"].all()
-    np.testing.assert_allclose(m["fix"], p, atol=2e-6)
+    np.testing.assert_allclose(m["fix"][:, [0, 2]], p[:, [0, 2]], atol=2e-6)  # main_3 runs along y
+    along = m["along_valid"]
+    assert np.all(np.abs(m["fix"][:, 1] - p[:, 1]) <= np.where(along, math.sqrt(3.0) * m["along_std"] + 5e-6, 2e-6))
     for j in range(2):
         R = _rot(q[j])
         in_branch = 0
@@ -269,7 +283,7 @@ def test_light_into_a_tee_branch_is_dropped(lab_with_box, measure_batch):
                                                  params.n_pts)
             assert ok.all()
             d_branch = np.hypot(pts[:, 1] - 5.0, pts[:, 2] - 1.0)
-            in_branch += int(np.sum((pts[:, 0] > 6.0) & (d_branch < 0.08)))
+            in_branch += int(np.sum((pts[:, 0] > 6.0) & (d_branch < 0.08 - params.consistency_m)))
         assert in_branch > 20
         assert m["points"][j] == 2 * params.n_pts - in_branch
 
@@ -288,7 +302,8 @@ class TruthSource(Block):
     def step(self, params, state, inputs, t):
         p = params["p0"] + params["v"] * t
         return (), {"position": p, "attitude": params["q"], "est_position": p + params["est_err"],
-                    "est_attitude": params["q_est"]}
+                    "est_attitude": params["q_est"], "est_velocity": params["q"][1:] * 0 + params["v"],
+                    "est_velocity_std": jnp.full(3, 0.01)}
 
 
 def test_block_in_the_runner_latency_counts_stamps_and_no_recompile(straight):
@@ -298,7 +313,9 @@ def test_block_in_the_runner_latency_counts_stamps_and_no_recompile(straight):
     system = System([TruthSource("truth"), block],
                     {"position.position": "truth.position", "position.attitude": "truth.attitude",
                      "position.estimate_position": "truth.est_position",
-                     "position.estimate_attitude": "truth.est_attitude"}, 1e-3)
+                     "position.estimate_attitude": "truth.est_attitude",
+                     "position.estimate_velocity": "truth.est_velocity",
+                     "position.estimate_velocity_std": "truth.est_velocity_std"}, 1e-3)
     q = _euler_q(0.5, 0.02, -0.03)
     src = {"p0": np.array([1.0, 0.007, 1.0 - 0.005]), "v": np.array([0.1, 0.0, 0.0]), "q": q,
            "est_err": np.array([0.05, 0.004, -0.003]), "q_est": q}
@@ -353,7 +370,8 @@ def test_dropout_rate_and_held_outputs(straight):
     n = 64
     p = jnp.array([2.0, 0.005, 1.0])
     q = jnp.asarray(_euler_q(0.2, 0.0, 0.0))
-    inputs = {"position": p, "attitude": q, "estimate_position": p, "estimate_attitude": q}
+    inputs = {"position": p, "attitude": q, "estimate_position": p, "estimate_attitude": q,
+              "estimate_velocity": jnp.zeros(3), "estimate_velocity_std": jnp.zeros(3)}
 
     def frame(state, k):
         state, out = block.step(params, state, inputs, k * block.dt)
@@ -369,3 +387,4 @@ def test_dropout_rate_and_held_outputs(straight):
     held = ~new & (count > 0)
     prev = np.maximum.accumulate(np.where(new, np.arange(n), -1))
     np.testing.assert_array_equal(pos[held], pos[prev[held]])
+

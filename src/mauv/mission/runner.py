@@ -105,28 +105,46 @@ def in_pipe_suite(suite, fix: dict | None = None):
     return suite_from_dict(data, f"{suite.source} (in-pipe localisation fix: {fix})")
 
 
+#: 1σ (m) of the launch point along the pipe the estimator starts from in a perception mission: the
+#: vehicle is put in at a surveyed open end (assumed ±5 cm); along the pipe nothing else tells it
+#: where it is until the first landmark.
+PERCEPTION_LAUNCH_STD_M = 0.05
+#: The velocity estimator's accelerometer gate in a perception mission (χ²(3), 99.9 %): with no fix in
+#: a bend a wall contact's impulse, read through the model, corrupts the velocity for good (measured
+#: in the lab's first bend, docs/estimation.md "Accelerometer gate"); the gate skips such samples (at
+#: most 0.1 s in a row).
+PERCEPTION_ACCEL_GATE_NIS = 16.27
+
+
 def _with_structured_light(system, params, network, p0):
     """The SITL system with its position sensor replaced by the structured-light fix of
-    :data:`PERCEPTION_RIG` (same block name and outputs; the velocity estimator's weight was set
-    by the suite above). The fix reads the true pose to synthesise its camera frame (like every
-    sensor) and the ESTIMATES (``nav.position``, ``ekf.attitude``) to turn it into a NED fix; the
-    velocity estimator takes it as a fix free along the pipe (``position_free_axis``, the fix's
-    ``map_axis``)."""
+    :data:`PERCEPTION_RIG` (same block name; the velocity estimator's radial weight was set by the
+    suite above). The fix reads the true pose to synthesise its camera frame (like every sensor)
+    and the ESTIMATES (``nav.position``, ``nav.velocity``, ``nav.velocity_std``, ``ekf.attitude``)
+    to match its landmarks to the map and turn it into a NED fix; the velocity estimator takes it
+    as a fix free along the pipe (``position_free_axis``, the fix's ``map_axis``) that measures
+    along it only at landmarks (``along_fix``: ``along_std``, radial part only when ``reliable``),
+    starting from the launch point known to :data:`PERCEPTION_LAUNCH_STD_M`."""
+    from mauv.core.pytree import replace
     from mauv.perception.rig import load_rig
     from mauv.perception.sensor import StructuredLightFix, structured_light_params
     from mauv.sim.system import System
 
     fix = StructuredLightFix("position")
-    # the fix measures the radial offset only: the estimator must not read its along-pipe component
-    # (a copy of its own estimate) as a measurement
-    blocks = [fix if b.name == "position" else dataclasses.replace(b, position_free_axis=True) if b.name == "nav" else b
+    blocks = [fix if b.name == "position" else
+              dataclasses.replace(b, position_free_axis=True, along_fix=True,
+                                  accel_gate_nis=PERCEPTION_ACCEL_GATE_NIS) if b.name == "nav" else b
               for b in system.blocks]
     connections = {k: v for k, v in system.connections.items() if not k.startswith("position.")}
     connections.update({"position.position": "plant.position", "position.attitude": "plant.attitude",
                         "position.estimate_position": "nav.position", "position.estimate_attitude": "ekf.attitude",
-                        "nav.position_axis": "position.map_axis"})
+                        "position.estimate_velocity": "nav.velocity",
+                        "position.estimate_velocity_std": "nav.velocity_std",
+                        "nav.position_axis": "position.map_axis", "nav.position_axis_std": "position.along_std",
+                        "nav.position_radial": "position.reliable"})
     params = {**params, "position": structured_light_params(load_rig(PERCEPTION_RIG), network.geometry,
-                                                            start_position=p0)}
+                                                            start_position=p0),
+              "nav": replace(params["nav"], position_std0=np.asarray(PERCEPTION_LAUNCH_STD_M))}
     return System(blocks, connections, system.base_dt), params
 
 

@@ -4,15 +4,19 @@
 ("position" in the SITL) with an in-pipe fix made by the perception chain: it synthesises what the
 camera sees of the projector rings on the pipe wall, solves the cone–cylinder pose
 (:func:`mauv.perception.pose_pipe.pipe_pose`) and turns the measured radial offset into a NED
-position fix. Same outputs as the position sensor (``position`` (3, NED, m), ``attitude`` (4,
-zeros: no attitude fix), ``count``, ``stamp`` (s)), so the velocity estimator consumes it unchanged,
-plus ``reliable`` (0/1), ``reason`` (bit mask, :func:`describe_reason`), ``offset_measured``
-(3, NED, m), ``map_axis`` (3, NED) and ``points`` for the logs and for an estimator that wants to
-drop the uninformative along-axis component.
+position fix, and — where a ring reaches the end of the straight — the along-pipe position from
+the landmark (:mod:`mauv.perception.landmarks`). Same outputs as the position sensor (``position``
+(3, NED, m), ``attitude`` (4, zeros: no attitude fix), ``count``, ``stamp`` (s)), plus
+``reliable`` (0/1: the radial part is measured), ``reason`` (bit mask, :func:`describe_reason`),
+``offset_measured`` (3, NED, m), ``map_axis`` (3, NED), ``along_valid`` (0/1), ``along_std`` (m),
+``along_reason`` and ``points``: the estimator fuses the radial part, the along part only when
+``along_valid`` (with 1σ ``along_std``).
 
 Inputs: ``position`` (3) and ``attitude`` (4) — the TRUE plant pose (body origin in NED, body→NED
-quaternion), used ONLY to synthesise the image; ``estimate_position`` (3, nav.position) and
-``estimate_attitude`` (4, ekf.attitude) — the ESTIMATES, the only pose the NED conversion uses.
+quaternion), used ONLY to synthesise the image; ``estimate_position`` (3, nav.position),
+``estimate_attitude`` (4, ekf.attitude), ``estimate_velocity`` and ``estimate_velocity_std`` (3,
+body, nav.velocity/velocity_std) — the ESTIMATES, the only state the matching and the NED
+conversion use.
 
 One camera frame (every 1/rate_hz s)
 ------------------------------------
@@ -22,54 +26,61 @@ One camera frame (every 1/rate_hz s)
    origin: it is the point the light is seen from). Only a ``straight`` round pipe is a cylinder
    (origin o, unit axis e₁, radius r₀, length L); an ``arc`` (bend), ``cone`` (reducer) or ``box``
    (chamber/channel) primitive, or a camera centre out of the water (clearance ≤ 0), gives no
-   measurement (:data:`NOT_STRAIGHT`, :data:`OUT_OF_WATER`): the cone–cylinder solver assumes a
-   straight cylinder.
+   image (:data:`NOT_STRAIGHT`, :data:`OUT_OF_WATER`): the synthesis and the cone–cylinder solver
+   assume a straight cylinder.
 2. *Rings.* Each projector (apex, axis, half-angle in the body frame, precomputed in the camera
    frame ``apex_c = R_bcᵀ(apex_b − t_bc)``, ``axis_c = R_bcᵀ axis_b``) lights ``n_pts`` generators
-   at equal azimuths; :func:`~mauv.perception.synthetic.ring_on_cylinder` gives their exact first
-   crossings with the cylinder (in the camera frame). A point is kept when it is (a) within the
-   primitive's extent, 0 ≤ s ≤ L with ``s = (X − o)·e₁`` (light beyond the pipe end falls on the
-   bend/dome, not on this cylinder), (b) a wall point of the whole network — the union clearance
-   :func:`mauv.world.geometry.clearance` at it is ≤ :data:`WALL_TOL_M` (where another primitive's
-   water continues, e.g. a tee's branch opening, the light passes on into the water), (c) inside
-   the lens' field and on the image. These are the ridge centres a perfect detector would report;
-   then N(0, σ_px²) pixel noise on u and v (project → perturb → unproject,
-   :func:`mauv.perception.pose_study.pixel_noise`), so the angular noise has the fisheye's local,
-   anisotropic scale. Cropped rings give partial arcs that the solver flags (PARTIAL_ARC,
-   TOO_FEW_POINTS).
-3. *Pose.* :func:`~mauv.perception.pose_pipe.pipe_pose` (fixed iteration counts) with the map
-   radius r₀ and, as the initial axis, the previous frame's axis when that frame was reliable
-   (else the mean projector axis) → camera-frame pipe axis, radial offset, ``reliable``/``reason``.
+   at equal azimuths; :func:`~mauv.perception.synthetic.ring_on_cylinder` gives their exact
+   crossings with the (infinite) cylinder, in the camera frame. A point is kept when (a) the
+   network's wall there lies within τ = ``consistency_m`` of that cylinder, |clearance| ≤ τ
+   (:func:`mauv.world.geometry.clearance`, the union of all primitives: the detector keeps light
+   that fits the pipe's cylinder — past a bend's joint it stays on the tangent torus for a while,
+   on a collinear continuation for ever; into a tee's branch opening, a cone or past the end dome
+   it leaves), and (b) inside the lens' field and on the image. These are the ridge centres a
+   perfect detector would report; then N(0, σ_px²) pixel noise on u and v (project → perturb →
+   unproject, :func:`mauv.perception.pose_study.pixel_noise`), so the angular noise has the
+   fisheye's local, anisotropic scale. Cropped rings give partial arcs that the solver flags
+   (PARTIAL_ARC, TOO_FEW_POINTS).
+3. *Pose.* The solver assumes the bore r₀ of the map's straight nearest the ESTIMATED camera
+   centre ``p̂ + R(q̂) t_bc``. :func:`~mauv.perception.pose_pipe.pipe_pose` (fixed iteration
+   counts), initial axis the previous frame's axis when that frame was reliable (else the mean
+   projector axis) → camera-frame pipe axis, radial offset, ``reliable``/``reason``.
    :func:`~mauv.perception.pose_pipe.pipe_pose_body` gives the BODY ORIGIN's radial offset from the
    measured axis in body axes, ``offset_b`` (its UNOBSERVABLE bit — roll in a vertical pipe — does
-   not concern the offset and is ignored). An unreliable frame is dropped: ``count`` is not
-   incremented and every fix output holds. A frame is also lost with probability
+   not concern the offset and is ignored). A frame is lost with probability
    ``dropout_probability`` (:data:`DROPPED`; glare, bubbles).
-4. *Fix in NED (estimates only).* The map primitive is the winner of the geometry query at the
-   ESTIMATED camera centre ``p̂ + R(q̂) t_bc``; it must be a straight pipe too
-   (:data:`ESTIMATE_NOT_STRAIGHT`). With its origin o and axis e₁::
+4. *Radial fix in NED (estimates only).* Map matching: among the map's straights of that bore,
+   those parallel (within :data:`MAX_AXIS_MISMATCH_RAD`) to the measured axis turned to NED with
+   q̂, the one whose wall is nearest the estimated camera centre — it may lie up to
+   :data:`MATCH_DISTANCE_M` outside it, e.g. still in a bend while the camera sees the next
+   straight (else :data:`ESTIMATE_NOT_STRAIGHT`). With its origin o and axis e₁::
 
        foot   = o + ((p̂ − o)·e₁) e₁                     (the estimate's foot point on the map axis)
        δ_ned  = (I − e₁e₁ᵀ) R(q̂) offset_b               (measured radial offset, NED, ⟂ map axis)
        fix    = foot + δ_ned
 
-   **The along-axis component of the fix carries no information**: ``(fix − o)·e₁ = (p̂ − o)·e₁``
-   exactly — the along-pipe position comes from odometry (thesis §8.1.4), the rings only fix the
-   two radial coordinates. An estimator that feeds this fix with an isotropic noise σ (as the
-   velocity estimator does with ``position_noise``) treats the along-axis component as a
-   measurement of its own (lag-compensated) prediction: the along-axis innovation is ≈ 0, yet the
-   update shrinks the along-axis variance as if information had arrived — the estimator becomes
-   over-confident along the pipe (its along-axis std settles near σ instead of growing with the
-   odometry drift). The honest model is H = (I − e₁e₁ᵀ) (a rank-2 measurement; e₁ is the
-   ``map_axis`` output) or a large along-axis noise; that choice belongs to the estimator, not to
-   this sensor. Before the first fix has been delivered the reference
-   position p̂ is ``start_position`` when ``use_start`` is 1 (the estimator has no position yet:
-   its state is zero until its first fix), so the first fix is anchored at the launch point.
-5. *Latency.* The fix of frame k (stamped with its frame time t_k) is delivered at frame
+   Its along-axis component carries no information (it is the estimate's own): the estimator
+   must take the fix as free along ``map_axis`` (``VelocityEstimator(position_free_axis=True)``),
+   or it reads its own prediction as a measurement. Before the first fix has been delivered the
+   reference position p̂ is ``start_position`` when ``use_start`` is 1 (the estimator has no
+   position yet), so the first fix is anchored at the launch point.
+5. *Along the pipe (landmarks, estimates only).* :mod:`mauv.perception.landmarks`: from this
+   frame's pose if reliable, else the last reliable one (≤ ``landmarks.MAX_POSE_AGE_S`` old), the
+   rings' generators are predicted on the measured cylinder; those the camera should see but the
+   detector lost, matched against where the MAP (end of the estimate's straight ahead, in the
+   direction of the measured axis through q̂) loses them, bracket the camera's position along the
+   straight, with the previous frame's generators shifted by the ESTIMATED travel when that frame
+   measured nothing. A consistent bracket no wider than ``landmarks.MAX_BRACKET_M`` gives
+   ``along_valid`` and ``along_std``; then the fix's along component is the landmark's
+   ``o + s_body e₁`` (body origin). A frame with an along fix but no reliable radial pose gives a
+   fix whose radial part is the estimate's own (``reliable`` 0: the estimator must not fuse it).
+6. *Latency.* The fix of frame k (stamped with its frame time t_k) is delivered at frame
    k + ``latency_steps`` (default one frame), exactly as the position sensor delivers (a queue in
-   the state); the estimator compensates the delay with its ``stamp``. ``reliable``, ``reason``
-   describe the frame that reached the output at this update; ``position``, ``stamp``,
-   ``offset_measured`` hold the last delivered reliable fix.
+   the state); the estimator compensates the delay with its ``stamp``. ``count`` advances when the
+   delivered frame has a radial or an along fix; ``reliable``, ``reason``, ``along_valid``,
+   ``along_std``, ``along_reason`` describe the frame that reached the output at this update;
+   ``position``, ``stamp``, ``map_axis`` hold the last delivered fix, ``offset_measured`` the last
+   radial one.
 
 Every step is NaN-free: invalid ring points are replaced by a dummy bearing before the solver,
 every solver output is selected with ``where`` before it enters the state, and non-finite inputs
@@ -92,6 +103,7 @@ from mauv.core import quaternion as quat
 from mauv.core.pytree import pytree_dataclass, static_field
 from mauv.perception import camera as cam_mod
 from mauv.perception import pose_common as pc
+from mauv.perception import landmarks as lm
 from mauv.perception import pose_pipe, pose_study, synthetic
 from mauv.sensors.base import SensorBlock, split
 from mauv.world import geometry as geo
@@ -102,8 +114,12 @@ FRAME_RATE_HZ = 1000.0 / 33.0
 """Default camera frame rate (Hz): the rate nearest 30 fps that is the 1 kHz base rate / an integer."""
 DEFAULT_POINTS_PER_RING = 150
 DEFAULT_SIGMA_PX = 0.5
-WALL_TOL_M = 1e-6
-"""A ring point is on the network's wall when the union clearance there is ≤ this (m)."""
+MAX_AXIS_MISMATCH_RAD = math.radians(10.0)
+"""The measured pipe axis (through the estimated attitude) must lie within this of the map straight's
+axis for it to match (rad)."""
+MATCH_DISTANCE_M = 0.3
+"""The estimated camera centre may lie this far outside the matched straight's wall (m: its round-capped
+cylinder), e.g. still in a bend while the camera already sees the next straight."""
 
 R1_PIPE_RIG: pose_study.Rig = pose_study.r1_pipe_rig()
 """The contract's "r1_pipe" rig (fisheye 640×480 at t_bc = (0.085, 0, 0) looking forward, rings
@@ -122,7 +138,7 @@ NO_FRAME = 1 << 17
 _SENSOR_REASONS = {
     NOT_STRAIGHT: "the camera is not in a straight round pipe (bend, reducer, box): no cylinder to fit",
     OUT_OF_WATER: "the camera centre is not in the water (clearance <= 0)",
-    ESTIMATE_NOT_STRAIGHT: "the estimated camera position is not in a straight round pipe of the map",
+    ESTIMATE_NOT_STRAIGHT: "no straight of the map parallel to the measured axis near the estimated camera position",
     DROPPED: "frame lost (random dropout)",
     BAD_INPUT: "non-finite true pose or estimate input",
     NO_FRAME: "no frame has reached the output yet (latency)",
@@ -151,7 +167,8 @@ class StructuredLightParams:
     in the CAMERA frame ``apex_c``, ``axis_c`` (derived once); ``geometry`` the world's
     :class:`~mauv.world.geometry.WorldGeometry`; ``sigma_px`` pixel noise (px, 1σ on u and v);
     ``dropout_probability``; ``start_position`` (3, NED, m) and ``use_start`` (0/1): the along-axis
-    reference before the first delivered fix. Static: ``n_pts`` generators per ring and the
+    reference before the first delivered fix; ``consistency_m`` τ (m): the detector reports light
+    whose wall lies within τ of the pipe's cylinder (:mod:`mauv.perception.landmarks`). Static: ``n_pts`` generators per ring and the
     solver's :class:`~mauv.perception.pose_common.PoseLimits`.
     """
 
@@ -166,6 +183,7 @@ class StructuredLightParams:
     dropout_probability: Any
     start_position: Any
     use_start: Any
+    consistency_m: Any = lm.DEFAULT_CONSISTENCY_M
     n_pts: int = static_field(default=DEFAULT_POINTS_PER_RING)
     limits: pc.PoseLimits = static_field(default=pc.DEFAULT_LIMITS)
 
@@ -194,17 +212,19 @@ def structured_light_params(
     dropout_probability: float = 0.0,
     start_position: Any = None,
     nominal_radius_m: float | None = None,
+    consistency_m: float = lm.DEFAULT_CONSISTENCY_M,
     limits: pc.PoseLimits = pc.DEFAULT_LIMITS,
 ) -> StructuredLightParams:
     """Validated :class:`StructuredLightParams` for ``rig`` (default :data:`R1_PIPE_RIG`) in the
     world ``geometry`` (required: e.g. ``load_world("straight").geometry``).
 
     ``start_position`` (3, NED, m; e.g. the mission's launch point): the along-axis reference
-    until the first fix is delivered (None: the estimate from the start). Load-time checks, each a
+    until the first fix is delivered (None: the estimate from the start); ``consistency_m`` the
+    detector's τ (m). Load-time checks, each a
     ``ValueError`` naming the key, the value and what is allowed: K ≥ limits.min_rings projectors
     with unit axes and half-angles in (0°, 90°); ``n_pts`` ≥ limits.min_points; σ_px ≥ 0;
     dropout in [0, 1); a world with at least one straight round pipe; and that the camera sees its
-    own light — every ring ≥ 99 % visible (field of view and image) with the vehicle centred in
+    own light — τ in (0, 5 mm]; every ring ≥ 99 % visible (field of view and image) with the vehicle centred in
     the pipe of ``nominal_radius_m`` if given, and in at least one of the world's straight pipes.
     """
     rig = R1_PIPE_RIG if rig is None else rig
@@ -232,6 +252,8 @@ def structured_light_params(
         problems.append(f"sigma_px: got {sigma_px!r}: must be a finite number >= 0 (px)")
     if not (0.0 <= dropout_probability < 1.0):
         problems.append(f"dropout_probability: got {dropout_probability!r}: allowed [0, 1)")
+    if not (isinstance(consistency_m, (int, float)) and math.isfinite(consistency_m) and 0.0 < consistency_m <= 0.005):
+        problems.append(f"consistency_m: got {consistency_m!r}: allowed (0, 0.005] m (the detector's cylinder-consistency τ)")
     rows = geometry.rows
     kinds = np.asarray(rows.kind).astype(int)
     straight_radii = sorted({float(r) for r, k in zip(np.asarray(rows.r0), kinds) if k == geo.STRAIGHT})
@@ -266,7 +288,8 @@ def structured_light_params(
         axis_c=axis_c / np.linalg.norm(axis_c, axis=1, keepdims=True), geometry=geometry,
         sigma_px=f(sigma_px), dropout_probability=f(dropout_probability),
         start_position=np.zeros(3) if start_position is None else np.asarray(start_position, dtype=float),
-        use_start=f(0.0 if start_position is None else 1.0), n_pts=int(n_pts), limits=limits,
+        use_start=f(0.0 if start_position is None else 1.0), consistency_m=f(consistency_m), n_pts=int(n_pts),
+        limits=limits,
     )
 
 
@@ -279,16 +302,17 @@ def _jax_geometry(geometry):
 
 
 def _straight(geometry, point):
-    """Winning primitive at ``point`` (NED): ``(is_straight, in_water, origin, e1, length, r0)``."""
+    """Winning primitive at ``point`` (NED): ``(is_straight, in_water, origin, e1, length, r0, index)``."""
     geometry = _jax_geometry(geometry)
     q = geo.query(geometry, point)
     rows = geometry.rows
     i = q.primitive
     return (rows.kind[i] == geo.STRAIGHT, q.clearance > 0.0, rows.origin[i], rows.e1[i], rows.length[i],
-            rows.r0[i])
+            rows.r0[i], i)
 
 
-def ring_points(camera, apex_c, axis_c, half_angle, geometry, n_pts: int, p_true, q_true):
+def ring_points(camera, apex_c, axis_c, half_angle, geometry, n_pts: int, p_true, q_true,
+                consistency_m=lm.DEFAULT_CONSISTENCY_M):
     """The exact ridge points of one frame seen from the TRUE pose (steps 1–2 of the module
     docstring, before the pixel noise): a reusable ring synthesis for any rig.
 
@@ -296,14 +320,16 @@ def ring_points(camera, apex_c, axis_c, half_angle, geometry, n_pts: int, p_true
     decides visibility — field of view and image); ``apex_c`` (K, 3) m, ``axis_c`` (K, 3) unit,
     ``half_angle`` (K,) rad: the cones in the CAMERA frame; ``geometry`` the world's
     :class:`~mauv.world.geometry.WorldGeometry`; ``n_pts`` (static) generators per ring at equal
-    azimuths; ``p_true`` (3, NED m) body origin, ``q_true`` (4, body→NED). Pure JAX.
+    azimuths; ``p_true`` (3, NED m) body origin, ``q_true`` (4, body→NED); ``consistency_m`` τ: a
+    point is reported when the network's wall there is within τ of the pipe's cylinder
+    (:mod:`mauv.perception.landmarks`). Pure JAX.
 
     Returns ``(bearings (K·n, 3) exact unit camera-frame bearings, ring (K·n,) int, mask (K·n,),
     reason (int32: NOT_STRAIGHT | OUT_OF_WATER or 0), radius r₀ of the local pipe)``. Masked-out
     entries carry a finite dummy bearing (the optical axis).
     """
     R_wc, c = cam_mod.camera_pose_world(camera, p_true, q_true)
-    straight, wet, o, e1, length, r0 = _straight(geometry, c)
+    straight, wet, o, e1, length, r0, _ = _straight(geometry, c)
     centre_c = R_wc.T @ (o - c)
     pipe_c = R_wc.T @ e1
     n = n_pts
@@ -315,12 +341,11 @@ def ring_points(camera, apex_c, axis_c, half_angle, geometry, n_pts: int, p_true
     pts, ok = jax.vmap(ring)(jnp.asarray(apex_c), jnp.asarray(axis_c), jnp.asarray(half_angle))
     pts, ok = pts.reshape(K * n, 3), ok.reshape(K * n)
     pts = jnp.where(ok[:, None], pts, jnp.array([0.0, 0.0, 1.0]))
-    s = (pts - centre_c) @ pipe_c
     world = c + pts @ R_wc.T
-    on_wall = geo.clearance(_jax_geometry(geometry), world) <= WALL_TOL_M
+    on_wall = jnp.abs(geo.clearance(_jax_geometry(geometry), world)) <= consistency_m
     b = synthetic.bearings_from_points(pts)
     vis, _ = pose_study.visible(b, camera)
-    mask = ok & (s >= 0.0) & (s <= length) & on_wall & vis & straight & wet
+    mask = ok & on_wall & vis & straight & wet
     b = jnp.where(mask[:, None], b, jnp.array([0.0, 0.0, 1.0]))
     ring_id = jnp.repeat(jnp.arange(K, dtype=jnp.int32), n)
     reason = jnp.where(straight, 0, NOT_STRAIGHT) | jnp.where(wet, 0, OUT_OF_WATER)
@@ -337,7 +362,7 @@ def synthesise_rings(params: StructuredLightParams, p_true, q_true, key):
     """
     cam = params.camera
     b, ring_id, mask, reason, r0 = ring_points(cam, params.apex_c, params.axis_c, params.half_angle,
-                                               params.geometry, params.n_pts, p_true, q_true)
+                                               params.geometry, params.n_pts, p_true, q_true, params.consistency_m)
     bn = pose_study.pixel_noise(key, b, cam, params.sigma_px)
     good = jnp.all(jnp.isfinite(bn), axis=-1)
     mask = mask & good
@@ -345,15 +370,54 @@ def synthesise_rings(params: StructuredLightParams, p_true, q_true, key):
     return bn, ring_id, mask, reason, r0
 
 
-def measure(params: StructuredLightParams, p_true, q_true, p_est, q_est, axis0, key, started):
-    """One frame: synthesise, solve and convert (module docstring, steps 1–4). Pure JAX.
+@pytree_dataclass
+class LandmarkMemory:
+    """What the landmark measurement keeps between frames (:mod:`mauv.perception.landmarks`): the
+    last reliable pipe pose (``pose_axis``, ``pose_centre`` camera frame, ``pose_cov`` 4×4, its
+    time ``pose_t`` s, ``pose_valid``) and the previous frame's generators (``visible``, ``seen``
+    (K, n), time ``t``, ``ok``: usable — it had a pose and made no along-pipe measurement)."""
 
-    ``axis0`` (3,) camera-frame initial pipe axis; ``started``: a fix has been delivered already.
-    Returns a dict: ``fix`` (3, NED), ``map_axis`` (3, NED e₁ of the map pipe), ``offset`` (3, NED
-    radial offset of the body origin),
-    ``axis`` (3, camera frame), ``reliable`` (bool: pose reliable, both primitives straight),
-    ``reason`` (int32), ``points`` (ridge points used). Non-reliable values are finite (zeros).
+    pose_axis: Array
+    pose_centre: Array
+    pose_cov: Array
+    pose_t: Array
+    pose_valid: Array
+    visible: Array
+    seen: Array
+    t: Array
+    ok: Array
+
+
+def fresh_memory(params: StructuredLightParams) -> LandmarkMemory:
+    """A :class:`LandmarkMemory` that knows nothing (no pose, no previous frame)."""
+    K = int(np.shape(params.half_angle)[0])
+    n = params.n_pts
+    return LandmarkMemory(pose_axis=jnp.array([0.0, 0.0, 1.0]), pose_centre=jnp.zeros(3), pose_cov=jnp.zeros((4, 4)),
+                          pose_t=jnp.zeros(()), pose_valid=jnp.asarray(False), visible=jnp.zeros((K, n), bool),
+                          seen=jnp.zeros((K, n), bool), t=jnp.zeros(()), ok=jnp.asarray(False))
+
+
+def measure(params: StructuredLightParams, p_true, q_true, p_est, q_est, axis0, key, started,
+            memory: LandmarkMemory | None = None, v_est=None, v_std=None, t=0.0):
+    """One frame: synthesise, solve and convert (module docstring, steps 1–5). Pure JAX.
+
+    ``axis0`` (3,) camera-frame initial pipe axis; ``started``: a fix has been delivered already;
+    ``memory`` the :class:`LandmarkMemory` of the previous frames (None: :func:`fresh_memory`);
+    ``v_est``, ``v_std`` (3, body, m/s) the ESTIMATED velocity and its 1σ (None: zero; they give
+    the camera's travel between frames); ``t`` (s) the frame time.
+    Returns a dict: ``fix`` (3, NED), ``map_axis`` (3, NED: e₁ of the map pipe), ``offset`` (3, NED radial offset of the body origin), ``axis`` (3,
+    camera frame), ``reliable`` (bool: radial fix — pose reliable, matched to a map straight),
+    ``reason`` (int32), ``points`` (ridge points used), ``along_valid`` (bool: along-pipe fix from
+    a landmark), ``along_std`` (m), ``along_reason`` (int32,
+    :func:`mauv.perception.landmarks.describe_reason`), ``along_s`` (m, the body origin's arc
+    length on the map straight of a landmark fix), ``primitive`` (the matched
+    straight's index), ``memory`` (the updated :class:`LandmarkMemory`, as if the frame is not
+    dropped). Values of invalid outputs are finite (zeros).
     """
+    memory = fresh_memory(params) if memory is None else memory
+    v_est = jnp.zeros(3) if v_est is None else jnp.broadcast_to(jnp.asarray(v_est, float), (3,))
+    v_std = jnp.zeros(3) if v_std is None else jnp.broadcast_to(jnp.asarray(v_std, float), (3,))
+    t = jnp.asarray(t, float)
     finite_in = (jnp.all(jnp.isfinite(p_true)) & jnp.all(jnp.isfinite(q_true)) & jnp.all(jnp.isfinite(p_est))
                  & jnp.all(jnp.isfinite(q_est)) & (jnp.linalg.norm(q_est) > 0.5) & (jnp.linalg.norm(q_true) > 0.5))
     unit_q = jnp.array([1.0, 0.0, 0.0, 0.0])
@@ -362,34 +426,112 @@ def measure(params: StructuredLightParams, p_true, q_true, p_est, q_est, axis0, 
     q_est = quat.normalize(jnp.where(finite_in, q_est, unit_q))
     p_ref = jnp.where((params.use_start > 0.5) & ~started, params.start_position, p_est)
     p_ref = jnp.where(finite_in, p_ref, 0.0)
+    v_ok = jnp.all(jnp.isfinite(v_est)) & jnp.all(jnp.isfinite(v_std))
+    v_est, v_std = jnp.where(v_ok, v_est, 0.0), jnp.where(v_ok, v_std, 0.0)
 
     cam = params.camera
-    b, ring, mask, reason_w, r0 = synthesise_rings(params, p_true, q_true, key)
-    pose = pose_pipe.pipe_pose(b, ring, mask, params.apex_c, params.axis_c, params.half_angle, r0, axis0,
+    R_bc, t_bc = jnp.asarray(cam.R_bc), jnp.asarray(cam.t_bc)
+    R_wc = quat.rotation_matrix(q_est) @ R_bc
+    # the map near the ESTIMATED camera centre: every primitive's clearance there
+    c_est = p_ref + quat.rotate(q_est, t_bc)
+    geom = _jax_geometry(params.geometry)
+    rows = geom.rows
+    clr_all = geo.primitive_clearances(geom, c_est)["clearance"]
+    is_straight = rows.kind == geo.STRAIGHT
+    r_map = rows.r0[jnp.argmax(jnp.where(is_straight, clr_all, -jnp.inf))]  # the nearest straight's bore
+
+    b, ring, mask, reason_w, _ = synthesise_rings(params, p_true, q_true, key)
+    pose = pose_pipe.pipe_pose(b, ring, mask, params.apex_c, params.axis_c, params.half_angle, r_map, axis0,
                                limits=params.limits)
     gravity_b = quat.inertial_z_in_body(q_est)
-    body = pose_pipe.pipe_pose_body(pose, cam.R_bc, cam.t_bc, gravity_b)
+    body = pose_pipe.pipe_pose_body(pose, R_bc, t_bc, gravity_b)
 
-    # the map: the straight primitive at the ESTIMATED camera centre
-    c_est = p_ref + quat.rotate(q_est, jnp.asarray(cam.t_bc))
-    straight_est, _, o, e1, _, _ = _straight(params.geometry, c_est)
+    # the pose to predict the rings from: this frame's if reliable, else the last reliable one
+    pose_now = ((pose.reason == 0) & finite_in & (reason_w == 0) & jnp.all(jnp.isfinite(pose.axis))
+                & jnp.all(jnp.isfinite(pose.centre)) & jnp.all(jnp.isfinite(pose.covariance)))
+    recent = memory.pose_valid & (t - memory.pose_t <= lm.MAX_POSE_AGE_S)
+    have_pose = pose_now | recent
+    axis_p = jnp.where(pose_now, pose.axis, memory.pose_axis)
+    centre_p = jnp.where(pose_now, pose.centre, memory.pose_centre)
+    cov_p = jnp.where(pose_now, pose.covariance, memory.pose_cov)
+
+    # map matching: the straight of that bore whose axis is parallel to the measured one (through
+    # the estimated attitude) and nearest the estimate, within MATCH_DISTANCE_M of its wall
+    fwd = pc.normalize(R_wc @ axis_p)
+    parallel = is_straight & (jnp.abs(rows.e1 @ fwd) >= math.cos(MAX_AXIS_MISMATCH_RAD)) & (rows.r0 == r_map)
+    score = jnp.where(parallel, clr_all, -jnp.inf)
+    i_est = jnp.argmax(score)
+    straight_est = score[i_est] >= -MATCH_DISTANCE_M
+    o, e1, length = rows.origin[i_est], rows.e1[i_est], rows.length[i_est]
+
     foot = o + ((p_ref - o) @ e1) * e1
     off = quat.rotate(q_est, body.offset_b)
     off = off - (off @ e1) * e1
-    fix = foot + off
 
-    finite_out = jnp.all(jnp.isfinite(fix)) & jnp.all(jnp.isfinite(pose.axis))
+    finite_out = jnp.all(jnp.isfinite(foot + off)) & jnp.all(jnp.isfinite(pose.axis))
     reason = (reason_w | pose.reason | jnp.where(straight_est, 0, ESTIMATE_NOT_STRAIGHT)
               | jnp.where(finite_in, 0, BAD_INPUT) | jnp.where(finite_out, 0, pc.DEGENERATE)).astype(jnp.int32)
     reliable = reason == 0
+
+    # --- along the pipe: the landmark of the map end ahead (mauv.perception.landmarks)
+    n = params.n_pts
+    level, visible, radial = lm.ring_geometry(cam, params.apex_c, params.axis_c, params.half_angle, axis_p, centre_p,
+                                              r_map, n)
+    visible = visible & have_pose
+    seen = lm.occupancy(b, ring, mask, params.apex_c, params.axis_c, params.half_angle, n)
+    sgn = jnp.where(fwd @ e1 >= 0.0, 1.0, -1.0)
+    aligned = jnp.abs(fwd @ e1) >= math.cos(MAX_AXIS_MISMATCH_RAD)
+    s_end = jnp.where(sgn > 0.0, length, 0.0)
+    dt_mem = t - memory.t
+    prev_ok = memory.ok & (dt_mem > 0.0) & (dt_mem <= lm.MAX_MEMORY_GAP_S)
+    v_fwd = quat.rotate(q_est, v_est) @ (sgn * e1)
+    shift = v_fwd * dt_mem
+    shift_std = jnp.linalg.norm(v_std) * dt_mem
+    usable = have_pose & straight_est & aligned & finite_in & (reason_w == 0)
+    lost = jnp.any(visible & ~seen) | (prev_ok & jnp.any(memory.visible & ~memory.seen))
+    rad_ned = lm.radial_ned(radial, axis_p, R_wc, e1, sgn)
+
+    def thresholds(_):
+        f_star = lm.departure(params.geometry, o, e1, s_end, sgn, rad_ned, params.consistency_m)
+        std = lm.level_sigma(params.apex_c, params.axis_c, params.half_angle, axis_p, centre_p, r_map, cov_p, n)
+        return f_star - level, std
+
+    theta, theta_std = jax.lax.cond(usable & lost, thresholds,
+                                    lambda _: (jnp.zeros_like(level), jnp.zeros_like(level)), None)
+    br = lm.bracket(theta, theta_std, visible, seen, memory.visible, memory.seen, prev_ok, shift, shift_std)
+    axis_b = R_bc @ axis_p
+    s_body = s_end + sgn * br.value - sgn * (t_bc @ axis_b)
+    along = br.ok & usable & jnp.isfinite(s_body)
+    along_reason = (jnp.where(usable, br.reason, 0) | jnp.where(have_pose, 0, lm.NO_POSE)
+                    | jnp.where(aligned | ~have_pose, 0, lm.AXIS_MISMATCH) | jnp.where(straight_est, 0, lm.NO_MAP)
+                    | jnp.where((reason_w == 0) & finite_in, 0, lm.NO_CUT)).astype(jnp.int32)
+    along_reason = jnp.where(along, 0, jnp.where(along_reason == 0, lm.NO_CUT, along_reason))
+
+    radial_part = jnp.where(reliable, off, (p_ref - o) - ((p_ref - o) @ e1) * e1)
+    along_part = jnp.where(along, s_body, (p_ref - o) @ e1)
+    fix = o + along_part * e1 + radial_part
+
+    along_std = jnp.where(along, br.sigma, 0.0)
+    any_fix = reliable | along
+    new_memory = LandmarkMemory(
+        pose_axis=axis_p, pose_centre=centre_p, pose_cov=jnp.where(have_pose, cov_p, 0.0),
+        pose_t=jnp.where(pose_now, t, memory.pose_t), pose_valid=pose_now | memory.pose_valid,
+        visible=visible, seen=seen, t=t, ok=usable & ~along,
+    )
     return {
-        "fix": jnp.where(reliable, fix, 0.0),
-        "map_axis": jnp.where(reliable, e1, 0.0),
+        "fix": jnp.where(any_fix, fix, 0.0),
+        "map_axis": jnp.where(any_fix, e1, 0.0),
         "offset": jnp.where(reliable, off, 0.0),
         "axis": jnp.where(reliable, pose.axis, axis0),
         "reliable": reliable,
         "reason": reason,
         "points": jnp.where(jnp.isfinite(pose.n_points), pose.n_points, 0),
+        "along_valid": along,
+        "along_std": along_std,
+        "along_reason": along_reason,
+        "along_s": jnp.where(along, s_body, 0.0),
+        "primitive": i_est,
+        "memory": new_memory,
     }
 
 
@@ -399,7 +541,8 @@ def measure(params: StructuredLightParams, p_true, q_true, p_est, q_est, axis0, 
 @pytree_dataclass
 class StructuredLightState:
     """PRNG key; the frames in flight (oldest first, ``latency_steps + 1``); the last delivered fix;
-    the initial axis for the next frame (camera frame) and whether the last frame was reliable."""
+    the initial axis for the next frame (camera frame) and whether the last frame was reliable; the
+    landmark memory."""
 
     key: Array
     queue_fix: Array
@@ -408,6 +551,9 @@ class StructuredLightState:
     queue_reason: Array
     queue_points: Array
     queue_axis: Array
+    queue_along: Array
+    queue_along_std: Array
+    queue_along_reason: Array
     position: Array
     offset: Array
     map_axis: Array
@@ -415,8 +561,12 @@ class StructuredLightState:
     count: Array
     reliable: Array
     reason: Array
+    along_valid: Array
+    along_std: Array
+    along_reason: Array
     axis: Array
     last_reliable: Array
+    memory: LandmarkMemory
 
 
 @dataclass(frozen=True)
@@ -424,17 +574,22 @@ class StructuredLightFix(SensorBlock):
     """Structured-light in-pipe position fix (module docstring): a drop-in for the "position" block.
 
     Inputs ``position``, ``attitude`` (true plant pose: image synthesis only), ``estimate_position``
-    (nav.position), ``estimate_attitude`` (ekf.attitude). Outputs ``position`` (3, NED, m),
-    ``attitude`` (4, zeros), ``count``, ``stamp`` (s), ``reliable`` (0/1), ``reason`` (bit mask as a
-    float, :func:`describe_reason`), ``offset_measured`` (3, NED, m), ``map_axis`` (3, NED unit axis e₁
-    of the map pipe of the delivered fix: the direction along which the fix carries no
-    information), ``points`` (ridge points used).
+    (nav.position), ``estimate_attitude`` (ekf.attitude), ``estimate_velocity`` and
+    ``estimate_velocity_std`` (nav.velocity, nav.velocity_std: the camera's travel between frames
+    for the landmarks). Outputs ``position`` (3, NED, m), ``attitude`` (4, zeros), ``count``,
+    ``stamp`` (s), ``reliable`` (0/1: the delivered fix measures the radial position), ``reason``
+    (bit mask as a float, :func:`describe_reason`), ``offset_measured`` (3, NED, m), ``map_axis``
+    (3, NED unit axis e₁ of the map pipe of the delivered fix), ``along_valid`` (0/1: it measures
+    the position along e₁ too, from a landmark), ``along_std`` (m, its 1σ; 0 when not),
+    ``along_reason`` (:func:`mauv.perception.landmarks.describe_reason`), ``points`` (ridge points
+    used). ``count`` advances for every delivered fix, radial or along or both.
     ``latency_steps`` (static): delivery delay in frames (default 1).
     """
 
     rate_hz: float | None = FRAME_RATE_HZ
     latency_steps: int = 1
-    inputs: ClassVar[tuple[str, ...]] = ("position", "attitude", "estimate_position", "estimate_attitude")
+    inputs: ClassVar[tuple[str, ...]] = ("position", "attitude", "estimate_position", "estimate_attitude",
+                                         "estimate_velocity", "estimate_velocity_std")
     output_labels: dict = field(
         default_factory=lambda: {"position": ("n", "e", "d"), "attitude": ("w", "x", "y", "z"),
                                  "offset_measured": ("n", "e", "d"), "map_axis": ("n", "e", "d")},
@@ -453,19 +608,28 @@ class StructuredLightFix(SensorBlock):
         n = self.latency_steps + 1
         return StructuredLightState(
             key=key, queue_fix=jnp.zeros((n, 3)), queue_offset=jnp.zeros((n, 3)), queue_stamp=jnp.zeros(n),
-            queue_reason=jnp.full(n, NO_FRAME, dtype=jnp.int32), queue_points=jnp.zeros(n), queue_axis=jnp.zeros((n, 3)), position=jnp.zeros(3), offset=jnp.zeros(3),
-            map_axis=jnp.zeros(3),
+            queue_reason=jnp.full(n, NO_FRAME, dtype=jnp.int32), queue_points=jnp.zeros(n), queue_axis=jnp.zeros((n, 3)),
+            queue_along=jnp.zeros(n, bool), queue_along_std=jnp.zeros(n),
+            queue_along_reason=jnp.full(n, lm.NO_CUT, dtype=jnp.int32),
+            position=jnp.zeros(3), offset=jnp.zeros(3), map_axis=jnp.zeros(3),
             stamp=jnp.zeros(()), count=jnp.zeros(()), reliable=jnp.zeros(()), reason=jnp.zeros((), jnp.int32),
-            axis=self._nominal_axis(params), last_reliable=jnp.asarray(False),
+            along_valid=jnp.zeros(()), along_std=jnp.zeros(()), along_reason=jnp.zeros((), jnp.int32),
+            axis=self._nominal_axis(params), last_reliable=jnp.asarray(False), memory=fresh_memory(params),
         )
 
     def step(self, params: StructuredLightParams, state: StructuredLightState, inputs, t):
         key, k_noise, k_drop = split(state.key, 2)
         axis0 = jnp.where(state.last_reliable, state.axis, self._nominal_axis(params))
         m = measure(params, inputs["position"], inputs["attitude"], inputs["estimate_position"],
-                    inputs["estimate_attitude"], axis0, k_noise, state.count > 0)
+                    inputs["estimate_attitude"], axis0, k_noise, state.count > 0, state.memory,
+                    inputs["estimate_velocity"], inputs["estimate_velocity_std"], t)
         dropped = jax.random.bernoulli(k_drop, params.dropout_probability)
         reason = (m["reason"] | jnp.where(dropped, DROPPED, 0)).astype(jnp.int32)
+        along = m["along_valid"] & ~dropped
+        along_reason = jnp.where(dropped, m["along_reason"] | lm.NO_CUT, m["along_reason"]).astype(jnp.int32)
+        along_reason = jnp.where(along, 0, along_reason)
+        # a lost frame leaves no trace: the landmark memory keeps what it knew (its pose ages)
+        memory = jax.tree.map(lambda new, old: jnp.where(dropped, old, new), m["memory"], state.memory)
 
         def push(queue, item):
             return jnp.concatenate([queue[1:], jnp.asarray(item, queue.dtype)[None]], 0)
@@ -476,21 +640,28 @@ class StructuredLightFix(SensorBlock):
         qr = push(state.queue_reason, reason)
         qn = push(state.queue_points, m["points"])
         qa = push(state.queue_axis, m["map_axis"])
-        deliver = qr[0] == 0
+        ql = push(state.queue_along, along)
+        qls = push(state.queue_along_std, m["along_std"])
+        qlr = push(state.queue_along_reason, along_reason)
+        radial_ok = qr[0] == 0
+        deliver = radial_ok | ql[0]
         new = StructuredLightState(
             key=key, queue_fix=qf, queue_offset=qo, queue_stamp=qs, queue_reason=qr, queue_points=qn, queue_axis=qa,
+            queue_along=ql, queue_along_std=qls, queue_along_reason=qlr,
             position=jnp.where(deliver, qf[0], state.position),
-            offset=jnp.where(deliver, qo[0], state.offset),
+            offset=jnp.where(radial_ok, qo[0], state.offset),
             map_axis=jnp.where(deliver, qa[0], state.map_axis),
             stamp=jnp.where(deliver, qs[0], state.stamp),
             count=state.count + jnp.where(deliver, 1.0, 0.0),
-            reliable=jnp.where(deliver, 1.0, 0.0), reason=qr[0],
-            axis=jnp.where(m["reliable"], m["axis"], state.axis), last_reliable=m["reliable"],
+            reliable=jnp.where(radial_ok, 1.0, 0.0), reason=qr[0],
+            along_valid=jnp.where(ql[0], 1.0, 0.0), along_std=jnp.where(ql[0], qls[0], 0.0), along_reason=qlr[0],
+            axis=jnp.where(m["reliable"], m["axis"], state.axis), last_reliable=m["reliable"], memory=memory,
         )
         outputs = {
             "position": new.position, "attitude": jnp.zeros(4), "count": new.count, "stamp": new.stamp,
             "reliable": new.reliable, "reason": new.reason.astype(float), "offset_measured": new.offset,
-            "map_axis": new.map_axis,
+            "map_axis": new.map_axis, "along_valid": new.along_valid, "along_std": new.along_std,
+            "along_reason": new.along_reason.astype(float),
             "points": qn[0],
         }
         return new, outputs
