@@ -167,6 +167,7 @@ def test_perception_localisation_swaps_in_the_structured_light_fix():
     c = m.system.connections
     assert c["position.position"] == "plant.position" and c["position.estimate_position"] == "nav.position"
     assert c["position.estimate_attitude"] == "ekf.attitude" and c["nav.position"] == "position.position"
+    assert c["position.estimate_attitude_std"] == "ekf.attitude_std"
     assert not sitl.controller_inputs_from_plant(m.system)
     with pytest.raises(ValueError, match="allowed in-pipe, suite, perception"):
         prepare_mission("straight", "r1", localisation="sonar")

@@ -224,3 +224,45 @@ def test_a_tee_opening_measures_on_its_near_half_and_is_flagged_beyond(lab):
     assert flagged.sum() >= 10
     s_cam = s_true + T_BC[0]
     assert not np.any(ok & (s_cam > p2.length))  # past the node the near ring is in the far half
+
+
+def test_occupancy_reads_a_misbinned_point_as_seen_and_real_losses_as_lost():
+    """One ring's exact points on a cylinder (synthetic.ring_on_cylinder, the camera centred in a
+    160 mm pipe): every generator occupied. A point displaced 0.6 of the spacing in azimuth (it
+    bins into its neighbour's slot: 21 mrad is half the spacing, the noise reaches ≈ 20 mrad) is
+    not a lost generator; a missing point, or three in a row, are."""
+    from mauv.perception import synthetic
+
+    rig = sensor.R1_PIPE_RIG
+    cam = rig.camera
+    R_bc, t_bc = np.asarray(cam.R_bc), np.asarray(cam.t_bc)
+    apex_c = (np.asarray(rig.apex_b) - t_bc) @ R_bc
+    axis_c = np.asarray(rig.axis_b) @ R_bc
+    beta = np.asarray(rig.half_angle)
+    n = 150
+    pipe_c = R_bc.T @ np.array([1.0, 0.0, 0.0])
+    centre_c = R_bc.T @ (-t_bc)
+    pts, ok = synthetic.ring_on_cylinder(apex_c[0], axis_c[0], beta[0], centre_c, pipe_c, 0.08, n)
+    shifted, _ = synthetic.ring_on_cylinder(apex_c[0], axis_c[0], beta[0], centre_c, pipe_c, 0.08, n,
+                                            phi0=0.6 * 2.0 * np.pi / n)
+    assert ok.all()
+    ring = np.zeros(n, np.int32)
+
+    def occ(points, mask):
+        b = points / np.linalg.norm(points, axis=1, keepdims=True)
+        return np.asarray(lm.occupancy(b, ring, mask, apex_c[:1], axis_c[:1], beta[:1], n))[0]
+
+    full = np.ones(n, bool)
+    assert occ(pts, full).all()
+    moved = pts.copy()
+    moved[40] = shifted[40]  # bins into slot 41
+    assert occ(moved, full).all()
+    one_missing = full.copy()
+    one_missing[40] = False
+    assert np.flatnonzero(~occ(pts, one_missing)).tolist() == [40]
+    three = full.copy()
+    three[[40, 41, 42]] = False
+    # at the edge of a real loss a misbinned point is indistinguishable from its neighbour's: the
+    # edge moves by one generator (41, 42 lost, 40's point in 41's slot: 40 and 42 read as lost)
+    assert np.flatnonzero(~occ(moved, three | (np.arange(n) == 40))).tolist() == [40, 42]
+    assert np.flatnonzero(~occ(pts, three)).tolist() == [40, 41, 42]

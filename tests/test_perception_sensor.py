@@ -206,13 +206,14 @@ def _camera_at(prims, i, s, yaw_extra=0.0, roll=0.0):
     return c - _rot(q) @ T_BC, q
 
 
-def test_never_a_fix_in_a_bend_reducer_box_or_beyond_a_pipe_end(lab_with_box, measure_batch):
+def test_never_a_fix_in_a_reducer_box_or_beyond_a_pipe_end(lab_with_box, measure_batch):
+    """(Bends have their own cone–torus fix: tests/test_perception_bend.py.)"""
     prims, geom = lab_with_box
     params = sensor.structured_light_params(geometry=geom, sigma_px=0.5)
     kinds = [p.kind for p in prims]
     cases = []  # (name, prim, s, expected bit)
     for i, k in enumerate(kinds):
-        if k in ("arc", "cone", "box"):
+        if k in ("cone", "box"):
             for frac in (0.2, 0.5, 0.8):
                 cases.append((f"{k}{i}@{frac}", i, frac * prims[i].length, sensor.NOT_STRAIGHT))
     # camera in main_1 just before the bend: the far ring (≈ 74 mm ahead) falls beyond s = L, past
@@ -243,11 +244,15 @@ def test_never_a_fix_in_a_bend_reducer_box_or_beyond_a_pipe_end(lab_with_box, me
     assert m["reliable"].all(), [sensor.describe_reason(c) for c in m["reason"]]
     np.testing.assert_allclose(m["fix"], p, atol=2e-6)
 
-    # the truth in a straight pipe but the ESTIMATE in the bend: no fix either
+    # the truth in a straight pipe 3 m away but the ESTIMATE in the bend: the cone–torus fit of
+    # the cylinder's rings fails, and no straight matches: no fix either
     p_t, q_t = _camera_at(prims, 0, 3.0)
     p_e, q_e = _camera_at(prims, 9, 0.2)
     m = _run(measure_batch, exact, p_t[None], q_t[None], p_e[None], q_e[None])
-    assert not m["reliable"][0] and m["reason"][0] == sensor.ESTIMATE_NOT_STRAIGHT
+    assert m["in_bend"][0] and not m["reliable"][0] and not m["along_valid"][0]
+    assert m["bend_reason"][0] & (pc.HIGH_RESIDUAL | pc.NONPHYSICAL | pc.NOT_CONVERGED), \
+        sensor.describe_reason(m["bend_reason"][0])
+    assert m["reason"][0] == sensor.ESTIMATE_NOT_STRAIGHT
     # ... unless a straight parallel to the measured axis lies within MATCH_DISTANCE_M of the
     # estimate: 0.1 m into the bend, with the right heading, the estimate matches main_1 and the
     # radial fix is exact (its along component stays the estimate's); 0.5 m off the network it does not
@@ -303,7 +308,7 @@ class TruthSource(Block):
         p = params["p0"] + params["v"] * t
         return (), {"position": p, "attitude": params["q"], "est_position": p + params["est_err"],
                     "est_attitude": params["q_est"], "est_velocity": params["q"][1:] * 0 + params["v"],
-                    "est_velocity_std": jnp.full(3, 0.01)}
+                    "est_velocity_std": jnp.full(3, 0.01), "est_attitude_std": jnp.full(3, 0.01)}
 
 
 def test_block_in_the_runner_latency_counts_stamps_and_no_recompile(straight):
@@ -315,7 +320,8 @@ def test_block_in_the_runner_latency_counts_stamps_and_no_recompile(straight):
                      "position.estimate_position": "truth.est_position",
                      "position.estimate_attitude": "truth.est_attitude",
                      "position.estimate_velocity": "truth.est_velocity",
-                     "position.estimate_velocity_std": "truth.est_velocity_std"}, 1e-3)
+                     "position.estimate_velocity_std": "truth.est_velocity_std",
+                     "position.estimate_attitude_std": "truth.est_attitude_std"}, 1e-3)
     q = _euler_q(0.5, 0.02, -0.03)
     src = {"p0": np.array([1.0, 0.007, 1.0 - 0.005]), "v": np.array([0.1, 0.0, 0.0]), "q": q,
            "est_err": np.array([0.05, 0.004, -0.003]), "q_est": q}
@@ -371,7 +377,8 @@ def test_dropout_rate_and_held_outputs(straight):
     p = jnp.array([2.0, 0.005, 1.0])
     q = jnp.asarray(_euler_q(0.2, 0.0, 0.0))
     inputs = {"position": p, "attitude": q, "estimate_position": p, "estimate_attitude": q,
-              "estimate_velocity": jnp.zeros(3), "estimate_velocity_std": jnp.zeros(3)}
+              "estimate_velocity": jnp.zeros(3), "estimate_velocity_std": jnp.zeros(3),
+              "estimate_attitude_std": jnp.full(3, 0.01)}
 
     def frame(state, k):
         state, out = block.step(params, state, inputs, k * block.dt)

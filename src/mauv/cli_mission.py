@@ -33,7 +33,7 @@ def mission(
     controller: Annotated[str, typer.Option(help="Attitude controller: segmented, full, model_based or px4.")] = "segmented",
     suite: Annotated[str, typer.Option(help="Sensor suite preset or .toml file.")] = "consumer",
     imu_calibrated: Annotated[bool, typer.Option("--imu-calibrated/--imu-as-shipped", help="Fly the calibrated IMU (default) or the datasheet's turn-on errors.")] = True,
-    localisation: Annotated[str, typer.Option("--localisation", "--localization", help="'in-pipe' (3 mm, 25 Hz fix standing in for the structured-light pose), 'perception' (the structured-light fix of the r1_pipe camera at 30 Hz: radial position from the light rings in straight pipes, odometry along them and in bends) or 'suite' (the suite's position sensor).")] = "in-pipe",
+    localisation: Annotated[str, typer.Option("--localisation", "--localization", help="'in-pipe' (3 mm, 25 Hz fix standing in for the structured-light pose), 'perception' (the structured-light fix of the r1_pipe camera at 30 Hz: radial position from the light rings in straight pipes and bends, along the pipe from odometry, landmarks where straights end and the cone–torus pose in bends) or 'suite' (the suite's position sensor).")] = "in-pipe",
     material: Annotated[str, typer.Option(help="Hull contact material: pla (bare shell) or urethane (sleeve).")] = "pla",
     flow: Annotated[bool, typer.Option("--flow/--no-flow", help="Apply the world's bulk water flow.")] = True,
     cruise_speed: Annotated[float, typer.Option(min=0.05, max=1.5, help="Cruise speed in straights, m/s.")] = 0.3,

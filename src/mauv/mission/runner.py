@@ -140,6 +140,7 @@ def _with_structured_light(system, params, network, p0):
                         "position.estimate_position": "nav.position", "position.estimate_attitude": "ekf.attitude",
                         "position.estimate_velocity": "nav.velocity",
                         "position.estimate_velocity_std": "nav.velocity_std",
+                        "position.estimate_attitude_std": "ekf.attitude_std",
                         "nav.position_axis": "position.map_axis", "nav.position_axis_std": "position.along_std",
                         "nav.position_radial": "position.reliable"})
     params = {**params, "position": structured_light_params(load_rig(PERCEPTION_RIG), network.geometry,
@@ -210,7 +211,8 @@ def prepare_mission(
     ``localisation``: "in-pipe" replaces the suite's position sensor by :data:`IN_PIPE_FIX`;
     "suite" flies the suite's own position fix; "perception" replaces it by the structured-light
     fix of the :data:`PERCEPTION_RIG` camera (radial position from the light rings in straight
-    pipes, along-pipe position from odometry, no fix in bends, reducers and chambers).
+    pipes and bends, along-pipe position from odometry, landmarks at the ends of straights and the
+    cone–torus pose in bends; no fix in reducers).
     ``guidance_options`` / ``reference_options`` override :data:`GUIDANCE_TUNING` /
     :data:`REFERENCE_TUNING` (keys of ``guidance_params`` / ``build_reference``).
     """

@@ -192,16 +192,32 @@ def radial_ned(radial_c, pipe_axis_c, R_wc, e1, sgn):
 # --- step 2: which generators are seen ---------------------------------------------------------------
 
 
+MISBIN_WINDOW = 2
+"""Half-width (generators) of the window in which :func:`occupancy` counts a generator's point as
+misbinned rather than lost."""
+
+
 def occupancy(bearings, ring, mask, apex_c, axis_c, half_angle, n_pts: int):
     """(K, n) bool: generator i of ring k has a detected ridge point (step 2). ``bearings`` (N, 3)
-    unit camera-frame, ``ring`` (N,) projector index, ``mask`` (N,) detections."""
+    unit camera-frame, ``ring`` (N,) projector index, ``mask`` (N,) detections.
+
+    A point goes to the generator nearest its azimuth about the projector axis. That azimuth
+    scatters by up to ≈ 20 mrad under 0.5 px of noise, against half the generators' spacing (21 mrad
+    for 150 per ring), so now and then a point lands in its neighbour's slot and leaves its own
+    empty — a single "lost" generator in the middle of a ring, which the bracket could read as the
+    first light to leave a straight (a false landmark). A slot counts as occupied when it has a
+    point, or when the window of ±:data:`MISBIN_WINDOW` slots around it holds at least as many
+    points as it has slots (every generator there has its point, one is merely misbinned); where
+    light is really lost the window is short of points."""
     apex_c, axis_c, half_angle = jnp.asarray(apex_c), jnp.asarray(axis_c), jnp.asarray(half_angle)
     K = half_angle.shape[0]
     ring = jnp.asarray(ring, jnp.int32)
     pts, ok = pose_pipe.triangulate_cone(bearings, apex_c[ring], axis_c[ring], half_angle[ring])
     phi = pc.azimuth_about(pts, apex_c[ring], axis_c[ring])
     gen = jnp.mod(jnp.round(phi * n_pts / (2.0 * jnp.pi)).astype(jnp.int32), n_pts)
-    return jnp.zeros((K, n_pts), bool).at[ring, gen].max(mask & ok)
+    counts = jnp.zeros((K, n_pts), jnp.int32).at[ring, gen].add((mask & ok).astype(jnp.int32))
+    window = sum(jnp.roll(counts, j, axis=1) for j in range(-MISBIN_WINDOW, MISBIN_WINDOW + 1))
+    return (counts > 0) | (window >= 2 * MISBIN_WINDOW + 1)
 
 
 # --- step 3: where the map loses each generator ------------------------------------------------------

@@ -15,23 +15,26 @@ the landmark (:mod:`mauv.perception.landmarks`). Same outputs as the position se
 Inputs: ``position`` (3) and ``attitude`` (4) — the TRUE plant pose (body origin in NED, body→NED
 quaternion), used ONLY to synthesise the image; ``estimate_position`` (3, nav.position),
 ``estimate_attitude`` (4, ekf.attitude), ``estimate_velocity`` and ``estimate_velocity_std`` (3,
-body, nav.velocity/velocity_std) — the ESTIMATES, the only state the matching and the NED
-conversion use.
+body, nav.velocity/velocity_std), ``estimate_attitude_std`` (3, rad: ekf.attitude_std, roll,
+pitch, yaw 1σ) — the ESTIMATES, the only state the matching and the NED conversion use.
 
 One camera frame (every 1/rate_hz s)
 ------------------------------------
 1. *Truth → wall.* The true camera pose (:func:`~mauv.perception.camera.camera_pose_world`:
    ``R_wc = R(q) R_bc``, centre ``c = p + R(q) t_bc``). The local wall is the winning primitive of
    :func:`mauv.world.geometry.query` at the true CAMERA CENTRE (the optical centre, not the body
-   origin: it is the point the light is seen from). Only a ``straight`` round pipe is a cylinder
-   (origin o, unit axis e₁, radius r₀, length L); an ``arc`` (bend), ``cone`` (reducer) or ``box``
-   (chamber/channel) primitive, or a camera centre out of the water (clearance ≤ 0), gives no
-   image (:data:`NOT_STRAIGHT`, :data:`OUT_OF_WATER`): the synthesis and the cone–cylinder solver
-   assume a straight cylinder.
+   origin: it is the point the light is seen from). A ``straight`` round pipe is a cylinder
+   (origin o, unit axis e₁, radius r₀, length L), an ``arc`` (bend) a torus tube
+   (:mod:`mauv.perception.pose_bend`); a ``cone`` (reducer) or ``box`` (chamber/channel)
+   primitive, or a camera centre out of the water (clearance ≤ 0), gives no image
+   (:data:`NOT_STRAIGHT`, :data:`OUT_OF_WATER`).
 2. *Rings.* Each projector (apex, axis, half-angle in the body frame, precomputed in the camera
    frame ``apex_c = R_bcᵀ(apex_b − t_bc)``, ``axis_c = R_bcᵀ axis_b``) lights ``n_pts`` generators
    at equal azimuths; :func:`~mauv.perception.synthetic.ring_on_cylinder` gives their exact
-   crossings with the (infinite) cylinder, in the camera frame. A point is kept when (a) the
+   crossings with the (infinite) cylinder, in the camera frame — in a bend
+   :func:`~mauv.perception.pose_bend.ring_on_tube` their first exits from the (full) torus tube,
+   kept where the camera's ray leaves the tube at that point (the inner wall can hide light).
+   A point is kept when (a) the
    network's wall there lies within τ = ``consistency_m`` of that cylinder, |clearance| ≤ τ
    (:func:`mauv.world.geometry.clearance`, the union of all primitives: the detector keeps light
    that fits the pipe's cylinder — past a bend's joint it stays on the tangent torus for a while,
@@ -49,6 +52,17 @@ One camera frame (every 1/rate_hz s)
    measured axis in body axes, ``offset_b`` (its UNOBSERVABLE bit — roll in a vertical pipe — does
    not concern the offset and is ignored). A frame is lost with probability
    ``dropout_probability`` (:data:`DROPPED`; glare, bubbles).
+3b. *In a bend.* When the ESTIMATED camera centre's nearest primitive is an arc, the cone–torus
+   pose :func:`~mauv.perception.pose_bend.bend_pose` runs instead (started from the estimate; the
+   heading about the bend's normal e₃ and the roll are the estimate's): the camera's position in
+   the bend's cross-section, its angle φ along the bend and its tilt out of the bend plane. The
+   body origin ``p = c − R_wc R_bcᵀ t_bc`` is the fix, free along the bend's tangent at it (the
+   ``map_axis``), and it measures along that tangent too (``along_valid``, :func:`_bend_fix`):
+   1σ = ρ·√(σ_φ² + n σ_ε²), σ_ε the attitude estimate's 1σ about e₃ (input
+   ``estimate_attitude_std``: a heading error ε turns the solution rigidly by ε about the bend's
+   axis), n = ``attitude_error_frames`` (the frames over which that error is correlated, so that
+   it is not averaged away). A bend fit that fails falls back to the straight's steps 3–5 (the
+   estimate may lag into a bend the camera has left).
 4. *Radial fix in NED (estimates only).* Map matching: among the map's straights of that bore,
    those parallel (within :data:`MAX_AXIS_MISMATCH_RAD`) to the measured axis turned to NED with
    q̂, the one whose wall is nearest the estimated camera centre — it may lie up to
@@ -100,11 +114,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from mauv.core import quaternion as quat
-from mauv.core.pytree import pytree_dataclass, static_field
+from mauv.core.pytree import pytree_dataclass, replace, static_field
 from mauv.perception import camera as cam_mod
 from mauv.perception import pose_common as pc
 from mauv.perception import landmarks as lm
-from mauv.perception import pose_pipe, pose_study, synthetic
+from mauv.perception import pose_bend, pose_pipe, pose_study, synthetic
 from mauv.sensors.base import SensorBlock, split
 from mauv.world import geometry as geo
 
@@ -120,6 +134,14 @@ axis for it to match (rad)."""
 MATCH_DISTANCE_M = 0.3
 """The estimated camera centre may lie this far outside the matched straight's wall (m: its round-capped
 cylinder), e.g. still in a bend while the camera already sees the next straight."""
+ATTITUDE_ERROR_CORRELATION_S = 1.0
+"""Assumed correlation time (s) of the attitude estimate's heading error: a bend's along fixes
+(:func:`_bend_fix`) carry that error, so each frame's share is inflated by √(frames in this time)
+— an assumption (the attitude EKF's heading error wanders over seconds), not a measured value."""
+DEFAULT_ATTITUDE_STD_RAD = math.radians(1.0)
+"""The attitude estimate's 1σ per Euler angle (rad) when :func:`measure` is not given one."""
+MAX_BEND_ALONG_STD_M = 0.05
+"""A bend's along fix is delivered only when its 1σ (m) is below this."""
 
 R1_PIPE_RIG: pose_study.Rig = pose_study.r1_pipe_rig()
 """The contract's "r1_pipe" rig (fisheye 640×480 at t_bc = (0.085, 0, 0) looking forward, rings
@@ -136,7 +158,7 @@ DROPPED = 1 << 15
 BAD_INPUT = 1 << 16
 NO_FRAME = 1 << 17
 _SENSOR_REASONS = {
-    NOT_STRAIGHT: "the camera is not in a straight round pipe (bend, reducer, box): no cylinder to fit",
+    NOT_STRAIGHT: "the camera is not in a round pipe (straight or bend) but in a reducer or a box: no ring model",
     OUT_OF_WATER: "the camera centre is not in the water (clearance <= 0)",
     ESTIMATE_NOT_STRAIGHT: "no straight of the map parallel to the measured axis near the estimated camera position",
     DROPPED: "frame lost (random dropout)",
@@ -168,7 +190,9 @@ class StructuredLightParams:
     :class:`~mauv.world.geometry.WorldGeometry`; ``sigma_px`` pixel noise (px, 1σ on u and v);
     ``dropout_probability``; ``start_position`` (3, NED, m) and ``use_start`` (0/1): the along-axis
     reference before the first delivered fix; ``consistency_m`` τ (m): the detector reports light
-    whose wall lies within τ of the pipe's cylinder (:mod:`mauv.perception.landmarks`). Static: ``n_pts`` generators per ring and the
+    whose wall lies within τ of the pipe's cylinder (:mod:`mauv.perception.landmarks`);
+    ``attitude_error_frames`` the frames over which the attitude estimate's error is correlated
+    (:data:`ATTITUDE_ERROR_CORRELATION_S` × frame rate; a bend's along σ). Static: ``n_pts`` generators per ring and the
     solver's :class:`~mauv.perception.pose_common.PoseLimits`.
     """
 
@@ -184,6 +208,7 @@ class StructuredLightParams:
     start_position: Any
     use_start: Any
     consistency_m: Any = lm.DEFAULT_CONSISTENCY_M
+    attitude_error_frames: Any = FRAME_RATE_HZ * ATTITUDE_ERROR_CORRELATION_S
     n_pts: int = static_field(default=DEFAULT_POINTS_PER_RING)
     limits: pc.PoseLimits = static_field(default=pc.DEFAULT_LIMITS)
 
@@ -213,6 +238,8 @@ def structured_light_params(
     start_position: Any = None,
     nominal_radius_m: float | None = None,
     consistency_m: float = lm.DEFAULT_CONSISTENCY_M,
+    attitude_error_correlation_s: float = ATTITUDE_ERROR_CORRELATION_S,
+    frame_rate_hz: float = FRAME_RATE_HZ,
     limits: pc.PoseLimits = pc.DEFAULT_LIMITS,
 ) -> StructuredLightParams:
     """Validated :class:`StructuredLightParams` for ``rig`` (default :data:`R1_PIPE_RIG`) in the
@@ -220,7 +247,8 @@ def structured_light_params(
 
     ``start_position`` (3, NED, m; e.g. the mission's launch point): the along-axis reference
     until the first fix is delivered (None: the estimate from the start); ``consistency_m`` the
-    detector's τ (m). Load-time checks, each a
+    detector's τ (m); ``attitude_error_correlation_s`` and ``frame_rate_hz`` (the block's rate)
+    give ``attitude_error_frames``. Load-time checks, each a
     ``ValueError`` naming the key, the value and what is allowed: K ≥ limits.min_rings projectors
     with unit axes and half-angles in (0°, 90°); ``n_pts`` ≥ limits.min_points; σ_px ≥ 0;
     dropout in [0, 1); a world with at least one straight round pipe; and that the camera sees its
@@ -254,6 +282,10 @@ def structured_light_params(
         problems.append(f"dropout_probability: got {dropout_probability!r}: allowed [0, 1)")
     if not (isinstance(consistency_m, (int, float)) and math.isfinite(consistency_m) and 0.0 < consistency_m <= 0.005):
         problems.append(f"consistency_m: got {consistency_m!r}: allowed (0, 0.005] m (the detector's cylinder-consistency τ)")
+    if not (math.isfinite(attitude_error_correlation_s) and attitude_error_correlation_s >= 0.0):
+        problems.append(f"attitude_error_correlation_s: got {attitude_error_correlation_s!r}: must be a finite number >= 0 (s)")
+    if not (math.isfinite(frame_rate_hz) and frame_rate_hz > 0.0):
+        problems.append(f"frame_rate_hz: got {frame_rate_hz!r}: must be a finite number > 0 (Hz)")
     rows = geometry.rows
     kinds = np.asarray(rows.kind).astype(int)
     straight_radii = sorted({float(r) for r, k in zip(np.asarray(rows.r0), kinds) if k == geo.STRAIGHT})
@@ -288,7 +320,8 @@ def structured_light_params(
         axis_c=axis_c / np.linalg.norm(axis_c, axis=1, keepdims=True), geometry=geometry,
         sigma_px=f(sigma_px), dropout_probability=f(dropout_probability),
         start_position=np.zeros(3) if start_position is None else np.asarray(start_position, dtype=float),
-        use_start=f(0.0 if start_position is None else 1.0), consistency_m=f(consistency_m), n_pts=int(n_pts),
+        use_start=f(0.0 if start_position is None else 1.0), consistency_m=f(consistency_m),
+        attitude_error_frames=f(max(1.0, attitude_error_correlation_s * frame_rate_hz)), n_pts=int(n_pts),
         limits=limits,
     )
 
@@ -312,7 +345,7 @@ def _straight(geometry, point):
 
 
 def ring_points(camera, apex_c, axis_c, half_angle, geometry, n_pts: int, p_true, q_true,
-                consistency_m=lm.DEFAULT_CONSISTENCY_M):
+                consistency_m=lm.DEFAULT_CONSISTENCY_M, bends: bool = False):
     """The exact ridge points of one frame seen from the TRUE pose (steps 1–2 of the module
     docstring, before the pixel noise): a reusable ring synthesis for any rig.
 
@@ -322,33 +355,56 @@ def ring_points(camera, apex_c, axis_c, half_angle, geometry, n_pts: int, p_true
     :class:`~mauv.world.geometry.WorldGeometry`; ``n_pts`` (static) generators per ring at equal
     azimuths; ``p_true`` (3, NED m) body origin, ``q_true`` (4, body→NED); ``consistency_m`` τ: a
     point is reported when the network's wall there is within τ of the pipe's cylinder
-    (:mod:`mauv.perception.landmarks`). Pure JAX.
+    (:mod:`mauv.perception.landmarks`); ``bends`` (static): also synthesise the rings in a bend —
+    each generator ray to its first exit from the bend's torus tube, kept where the camera's own
+    ray leaves the tube there (:mod:`mauv.perception.pose_bend`) and the network's wall lies within
+    τ of the torus — else a bend is :data:`NOT_STRAIGHT` like a reducer or a box. Pure JAX.
 
     Returns ``(bearings (K·n, 3) exact unit camera-frame bearings, ring (K·n,) int, mask (K·n,),
     reason (int32: NOT_STRAIGHT | OUT_OF_WATER or 0), radius r₀ of the local pipe)``. Masked-out
     entries carry a finite dummy bearing (the optical axis).
     """
     R_wc, c = cam_mod.camera_pose_world(camera, p_true, q_true)
-    straight, wet, o, e1, length, r0, _ = _straight(geometry, c)
-    centre_c = R_wc.T @ (o - c)
-    pipe_c = R_wc.T @ e1
+    straight, wet, o, e1, length, r0, index = _straight(geometry, c)
+    rows = _jax_geometry(geometry).rows
     n = n_pts
     K = jnp.shape(half_angle)[0]
+    apex_c, axis_c, half_angle = jnp.asarray(apex_c), jnp.asarray(axis_c), jnp.asarray(half_angle)
 
-    def ring(apex, axis, beta):
-        return synthetic.ring_on_cylinder(apex, axis, beta, centre_c, pipe_c, r0, n)
+    def on_cylinder(_):
+        centre_c = R_wc.T @ (o - c)
+        pipe_c = R_wc.T @ e1
 
-    pts, ok = jax.vmap(ring)(jnp.asarray(apex_c), jnp.asarray(axis_c), jnp.asarray(half_angle))
-    pts, ok = pts.reshape(K * n, 3), ok.reshape(K * n)
+        def ring(apex, axis, beta):
+            return synthetic.ring_on_cylinder(apex, axis, beta, centre_c, pipe_c, r0, n)
+
+        pts, ok = jax.vmap(ring)(apex_c, axis_c, half_angle)
+        return pts.reshape(K * n, 3), ok.reshape(K * n)
+
+    def on_torus(_):
+        tube = pose_bend.tube_of(rows, index)
+        apex_w, gen_w = pose_bend.generators_world(apex_c, axis_c, half_angle, R_wc, c, n)
+        x_w, ok = jax.vmap(lambda a, g: pose_bend.ring_on_tube(a, g, tube))(apex_w, gen_w)
+        x_w, ok = x_w.reshape(K * n, 3), ok.reshape(K * n)
+        ok = ok & pose_bend.visible_from(tube, c, x_w)
+        return (x_w - c) @ R_wc, ok
+
+    if bends:
+        in_bend = rows.kind[index] == geo.ARC
+        pts, ok = jax.lax.cond(in_bend, on_torus, on_cylinder, None)
+        round_pipe = straight | in_bend
+    else:
+        pts, ok = on_cylinder(None)
+        round_pipe = straight
     pts = jnp.where(ok[:, None], pts, jnp.array([0.0, 0.0, 1.0]))
     world = c + pts @ R_wc.T
     on_wall = jnp.abs(geo.clearance(_jax_geometry(geometry), world)) <= consistency_m
     b = synthetic.bearings_from_points(pts)
     vis, _ = pose_study.visible(b, camera)
-    mask = ok & on_wall & vis & straight & wet
+    mask = ok & on_wall & vis & round_pipe & wet
     b = jnp.where(mask[:, None], b, jnp.array([0.0, 0.0, 1.0]))
     ring_id = jnp.repeat(jnp.arange(K, dtype=jnp.int32), n)
-    reason = jnp.where(straight, 0, NOT_STRAIGHT) | jnp.where(wet, 0, OUT_OF_WATER)
+    reason = jnp.where(round_pipe, 0, NOT_STRAIGHT) | jnp.where(wet, 0, OUT_OF_WATER)
     return b, ring_id, mask, reason.astype(jnp.int32), r0
 
 
@@ -362,7 +418,8 @@ def synthesise_rings(params: StructuredLightParams, p_true, q_true, key):
     """
     cam = params.camera
     b, ring_id, mask, reason, r0 = ring_points(cam, params.apex_c, params.axis_c, params.half_angle,
-                                               params.geometry, params.n_pts, p_true, q_true, params.consistency_m)
+                                               params.geometry, params.n_pts, p_true, q_true, params.consistency_m,
+                                               bends=True)
     bn = pose_study.pixel_noise(key, b, cam, params.sigma_px)
     good = jnp.all(jnp.isfinite(bn), axis=-1)
     mask = mask & good
@@ -397,8 +454,37 @@ def fresh_memory(params: StructuredLightParams) -> LandmarkMemory:
                           seen=jnp.zeros((K, n), bool), t=jnp.zeros(()), ok=jnp.asarray(False))
 
 
+def _not_solved(solve):
+    """A flagged, all-zero result of the pose solver ``solve`` (for the branch that does not run)."""
+    zeros = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), jax.eval_shape(solve, None))
+    return replace(zeros, reason=jnp.asarray(pc.DEGENERATE, zeros.reason.dtype), reliable=jnp.asarray(False))
+
+
+def _bend_fix(params: StructuredLightParams, tube, bend, t_bc, R_bc, att_std):
+    """The body origin's fix from a cone–torus pose (module docstring, step 4 in a bend): ``fix``
+    (3, NED), ``tangent`` (the bend's centerline tangent at the body origin: the fix's axis),
+    ``offset`` (3, NED: from the centerline, ⟂ the tangent), ``along_std`` (m), ``s`` (m: arc
+    length of the body origin's foot on the bend's centerline), ``axis_c`` (the tangent at the
+    camera, camera frame), ``finite``."""
+    R_wb = bend.R_wc @ R_bc.T
+    p_body = bend.centre - R_wb @ t_bc
+    rho, _, phi = pose_bend.bend_coordinates(tube, p_body)
+    tangent = pose_bend.tangent(tube, phi)
+    centreline = tube.centre + tube.bend_radius * (jnp.cos(phi) * tube.e1 + jnp.sin(phi) * tube.e2)
+    # the heading error about the bend's normal e₃ shifts φ one to one (pose_bend docstring); the
+    # attitude estimate's error is correlated over ATTITUDE_ERROR_CORRELATION_S: inflated so that
+    # the fixes fused in that time carry it once
+    z = tube.e3[2]
+    sig_e3_sq = z * z * att_std[2] ** 2 + (1.0 - z * z) * jnp.maximum(att_std[0], att_std[1]) ** 2
+    along_std = rho * jnp.sqrt(bend.phi_std_rad**2 + params.attitude_error_frames * sig_e3_sq)
+    axis_c = bend.R_wc.T @ pose_bend.tangent(tube, bend.coords[2])
+    finite = jnp.all(jnp.isfinite(p_body)) & jnp.isfinite(along_std) & jnp.all(jnp.isfinite(axis_c))
+    return {"fix": p_body, "tangent": tangent, "offset": p_body - centreline, "along_std": along_std,
+            "s": tube.bend_radius * phi, "axis_c": axis_c, "finite": finite}
+
+
 def measure(params: StructuredLightParams, p_true, q_true, p_est, q_est, axis0, key, started,
-            memory: LandmarkMemory | None = None, v_est=None, v_std=None, t=0.0):
+            memory: LandmarkMemory | None = None, v_est=None, v_std=None, t=0.0, att_std=None):
     """One frame: synthesise, solve and convert (module docstring, steps 1–5). Pure JAX.
 
     ``axis0`` (3,) camera-frame initial pipe axis; ``started``: a fix has been delivered already;
@@ -428,6 +514,9 @@ def measure(params: StructuredLightParams, p_true, q_true, p_est, q_est, axis0, 
     p_ref = jnp.where(finite_in, p_ref, 0.0)
     v_ok = jnp.all(jnp.isfinite(v_est)) & jnp.all(jnp.isfinite(v_std))
     v_est, v_std = jnp.where(v_ok, v_est, 0.0), jnp.where(v_ok, v_std, 0.0)
+    att_std = (jnp.full(3, DEFAULT_ATTITUDE_STD_RAD) if att_std is None
+               else jnp.broadcast_to(jnp.asarray(att_std, float), (3,)))
+    att_std = jnp.where(jnp.all(jnp.isfinite(att_std)), att_std, jnp.inf)  # unknown: no along fix in a bend
 
     cam = params.camera
     R_bc, t_bc = jnp.asarray(cam.R_bc), jnp.asarray(cam.t_bc)
@@ -441,8 +530,28 @@ def measure(params: StructuredLightParams, p_true, q_true, p_est, q_est, axis0, 
     r_map = rows.r0[jnp.argmax(jnp.where(is_straight, clr_all, -jnp.inf))]  # the nearest straight's bore
 
     b, ring, mask, reason_w, _ = synthesise_rings(params, p_true, q_true, key)
-    pose = pose_pipe.pipe_pose(b, ring, mask, params.apex_c, params.axis_c, params.half_angle, r_map, axis0,
-                               limits=params.limits)
+    # in a bend (the estimated camera centre's nearest primitive is an arc) the cone–torus pose,
+    # in a straight the cone–cylinder pose; the other solver is not run (its result is flagged)
+    i_here = geo.query(geom, c_est).primitive
+    in_bend = rows.kind[i_here] == geo.ARC
+    tube = pose_bend.tube_of(rows, i_here)
+
+    def solve_pipe(_):
+        return pose_pipe.pipe_pose(b, ring, mask, params.apex_c, params.axis_c, params.half_angle, r_map, axis0,
+                                   limits=params.limits)
+
+    def solve_bend(_):
+        return pose_bend.bend_pose(b, ring, mask, params.apex_c, params.axis_c, params.half_angle, tube, c_est,
+                                   R_wc, limits=params.limits)
+
+    bend = jax.lax.cond(in_bend, solve_bend, lambda _: _not_solved(solve_bend), None)
+    bf = _bend_fix(params, tube, bend, t_bc, R_bc, att_std)
+    reason_bend = (reason_w | bend.reason | jnp.where(finite_in, 0, BAD_INPUT)
+                   | jnp.where(bf["finite"], 0, pc.DEGENERATE)).astype(jnp.int32)
+    use_bend = in_bend & (reason_bend == 0)
+    # a failed bend fit falls back to the straight's (the truth may have left the bend already,
+    # e.g. the estimate lags into it: MATCH_DISTANCE_M)
+    pose = jax.lax.cond(use_bend, lambda _: _not_solved(solve_pipe), solve_pipe, None)
     gravity_b = quat.inertial_z_in_body(q_est)
     body = pose_pipe.pipe_pose_body(pose, R_bc, t_bc, gravity_b)
 
@@ -510,8 +619,26 @@ def measure(params: StructuredLightParams, p_true, q_true, p_est, q_est, axis0, 
     radial_part = jnp.where(reliable, off, (p_ref - o) - ((p_ref - o) @ e1) * e1)
     along_part = jnp.where(along, s_body, (p_ref - o) @ e1)
     fix = o + along_part * e1 + radial_part
-
     along_std = jnp.where(along, br.sigma, 0.0)
+    axis_out = pose.axis
+    n_points = pose.n_points
+    primitive = i_est
+
+    # --- in a bend: radial and along fix of the body origin from the cone–torus pose
+    along_bend = use_bend & (bf["along_std"] <= MAX_BEND_ALONG_STD_M)
+    reason = jnp.where(use_bend, 0, reason).astype(jnp.int32)
+    reliable = use_bend | reliable
+    along = jnp.where(use_bend, along_bend, along)
+    along_reason = jnp.where(use_bend, jnp.where(along_bend, 0, lm.NO_CUT), along_reason).astype(jnp.int32)
+    fix = jnp.where(use_bend, bf["fix"], fix)
+    e1 = jnp.where(use_bend, bf["tangent"], e1)
+    off = jnp.where(use_bend, bf["offset"], off)
+    along_std = jnp.where(use_bend, jnp.where(along_bend, bf["along_std"], 0.0), along_std)
+    s_body = jnp.where(use_bend, bf["s"], s_body)
+    axis_out = jnp.where(use_bend, bf["axis_c"], axis_out)
+    n_points = jnp.where(use_bend, bend.n_points, n_points)
+    primitive = jnp.where(use_bend, i_here, primitive)
+
     any_fix = reliable | along
     new_memory = LandmarkMemory(
         pose_axis=axis_p, pose_centre=centre_p, pose_cov=jnp.where(have_pose, cov_p, 0.0),
@@ -522,15 +649,17 @@ def measure(params: StructuredLightParams, p_true, q_true, p_est, q_est, axis0, 
         "fix": jnp.where(any_fix, fix, 0.0),
         "map_axis": jnp.where(any_fix, e1, 0.0),
         "offset": jnp.where(reliable, off, 0.0),
-        "axis": jnp.where(reliable, pose.axis, axis0),
+        "axis": jnp.where(reliable, axis_out, axis0),
         "reliable": reliable,
         "reason": reason,
-        "points": jnp.where(jnp.isfinite(pose.n_points), pose.n_points, 0),
+        "points": jnp.where(jnp.isfinite(n_points), n_points, 0),
         "along_valid": along,
         "along_std": along_std,
         "along_reason": along_reason,
         "along_s": jnp.where(along, s_body, 0.0),
-        "primitive": i_est,
+        "primitive": primitive,
+        "in_bend": in_bend,
+        "bend_reason": jnp.where(in_bend, reason_bend, 0),
         "memory": new_memory,
     }
 
@@ -589,7 +718,7 @@ class StructuredLightFix(SensorBlock):
     rate_hz: float | None = FRAME_RATE_HZ
     latency_steps: int = 1
     inputs: ClassVar[tuple[str, ...]] = ("position", "attitude", "estimate_position", "estimate_attitude",
-                                         "estimate_velocity", "estimate_velocity_std")
+                                         "estimate_velocity", "estimate_velocity_std", "estimate_attitude_std")
     output_labels: dict = field(
         default_factory=lambda: {"position": ("n", "e", "d"), "attitude": ("w", "x", "y", "z"),
                                  "offset_measured": ("n", "e", "d"), "map_axis": ("n", "e", "d")},
@@ -622,7 +751,7 @@ class StructuredLightFix(SensorBlock):
         axis0 = jnp.where(state.last_reliable, state.axis, self._nominal_axis(params))
         m = measure(params, inputs["position"], inputs["attitude"], inputs["estimate_position"],
                     inputs["estimate_attitude"], axis0, k_noise, state.count > 0, state.memory,
-                    inputs["estimate_velocity"], inputs["estimate_velocity_std"], t)
+                    inputs["estimate_velocity"], inputs["estimate_velocity_std"], t, inputs["estimate_attitude_std"])
         dropped = jax.random.bernoulli(k_drop, params.dropout_probability)
         reason = (m["reason"] | jnp.where(dropped, DROPPED, 0)).astype(jnp.int32)
         along = m["along_valid"] & ~dropped
