@@ -298,6 +298,7 @@ def bench_mission(
     seed: Annotated[int, typer.Option(help="Seed of the headline mission (the speed run uses seed + 1).")] = 0,
     batch: Annotated[int, typer.Option(min=0, help="Also fly a vmapped batch of this many missions (issue 5: 100).")] = 0,
     spread: Annotated[float, typer.Option(help="Batch: relative spread of the plant's damping and added mass.")] = 0.1,
+    localisation: Annotated[str, typer.Option("--localisation", "--localization", help="'in-pipe' (3 mm, 25 Hz fix) or 'perception' (the structured-light fix; then the same seed is flown with the in-pipe fix too and the radial-RMS ratio reported) or 'suite'.")] = "in-pipe",
 ) -> None:
     """The default mission (issue 5 acceptance): metrics and verdicts, real-time factor of the whole
     closed loop, and optionally the batch's success and no-contact rates."""
@@ -306,13 +307,14 @@ def bench_mission(
 
     enable_compilation_cache()
     try:
-        result = mission_benchmark(world, design, seed=seed, batch=batch, spread=spread, controller=controller)
+        result = mission_benchmark(world, design, seed=seed, batch=batch, spread=spread, controller=controller,
+                                   localisation=localisation)
     except (ConfigError, MissionPlanningError, ValueError) as exc:
         fail(str(exc))
     if as_json:
         sys.stdout.write(json.dumps(result, default=float) + "\n")
         return
-    table = Table(title=f"mission {world} ({result['target']}), {design}, {controller}")
+    table = Table(title=f"mission {world} ({result['target']}), {design}, {controller}, {localisation} localisation")
     table.add_column("check")
     table.add_column("value", justify="right")
     table.add_column("bound")
@@ -320,6 +322,10 @@ def bench_mission(
     for key, c in result["acceptance"]["checks"].items():
         table.add_row(key, "—" if c["value"] is None else f"{c['value']:.4g}", c["bound"], "yes" if c["passed"] else "[red]no[/]")
     console.print(table)
+    if result.get("radial_rms_ratio_to_in_pipe") is not None:
+        console.print(f"radial tracking RMS {result['metrics']['radial_error_rms_mm']:.2f} mm = "
+                      f"{result['radial_rms_ratio_to_in_pipe']:.2f}× the in-pipe fix's "
+                      f"{result['in_pipe_metrics']['radial_error_rms_mm']:.2f} mm (issue 6: ≤ 1.5×)")
     console.print(f"real-time factor {result['real_time_factor']:.1f}× ({result['simulated_s']:.0f} s simulated), "
                   f"compilation ≈ {result['compile_s_estimate']:.0f} s")
     if "batch" in result:

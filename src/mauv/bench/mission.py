@@ -12,6 +12,9 @@
 3. **Batch** (``batch`` > 0): that many missions in one ``vmap`` with different seeds and ±10 %
    damping / added-mass errors in the plant: success rate, no-contact rate, spread of every metric,
    and the wall time of the batch.
+4. **Localisation** (``localisation``, default "in-pipe": the 3 mm / 25 Hz position fix): with
+   "perception" (the structured-light fix, issue 6) the same seed is also flown with the in-pipe
+   fix, and the ratio of the radial tracking RMS to it is reported (issue 6: ≤ 1.5).
 """
 
 from __future__ import annotations
@@ -24,7 +27,7 @@ from mauv.bench import machine_info
 
 
 def mission_benchmark(world: str = "lab", design: str = "r1", *, seed: int = 0, batch: int = 0, spread: float = 0.1,
-                      controller: str = "segmented") -> dict:
+                      controller: str = "segmented", localisation: str = "in-pipe") -> dict:
     """Run the benchmark (module docstring); returns a JSON-able dict."""
     from mauv.mission.metrics import acceptance
     from mauv.mission.runner import prepare_mission, run_mission, run_mission_batch
@@ -32,19 +35,25 @@ def mission_benchmark(world: str = "lab", design: str = "r1", *, seed: int = 0, 
     if batch < 0 or not 0.0 <= spread < 1.0:
         raise ValueError(f"batch = {batch} (allowed ≥ 0), spread = {spread} (allowed 0 ≤ spread < 1)")
     t0 = time.perf_counter()
-    mission = prepare_mission(world, design, controller=controller)
+    mission = prepare_mission(world, design, controller=controller, localisation=localisation)
     prepare_s = time.perf_counter() - t0
     first = run_mission(mission, seed=seed)
     second = run_mission(mission, seed=seed + 1)
     out = {
         "benchmark": "mission", "machine": machine_info(), "date": time.strftime("%Y-%m-%d"),
-        "world": world, "design": design, "controller": controller, "target": mission.target,
+        "world": world, "design": design, "controller": controller, "localisation": localisation,
+        "target": mission.target,
         "route_length_m": mission.route_length_m, "simulated_s": mission.duration_s, "prepare_s": prepare_s,
         "first_run_wall_s": first.wall_s, "compile_s_estimate": max(0.0, first.wall_s - second.wall_s),
         "real_time_factor": mission.duration_s / second.wall_s,
         "metrics": first.metrics, "acceptance": acceptance(first.metrics),
         "metrics_seed_plus_1": second.metrics, "acceptance_seed_plus_1": acceptance(second.metrics),
     }
+    if localisation != "in-pipe":
+        reference = run_mission(prepare_mission(world, design, controller=controller), seed=seed)
+        rms, ref = first.metrics["radial_error_rms_mm"], reference.metrics["radial_error_rms_mm"]
+        out["in_pipe_metrics"] = reference.metrics
+        out["radial_rms_ratio_to_in_pipe"] = rms / ref if ref > 0 else None
     if batch:
         b = run_mission_batch(mission, batch, seed=seed, spread=spread)
         s = b["summary"]
