@@ -55,9 +55,37 @@ CHATTER_WINDOW_S = 0.2
 HOLD_S = 0.5
 SETTLE_DEG = 2.0
 TABLE_CONTROLLERS = ("segmented", "full", "model_based", "px4")
+#: Controller rows that are not :data:`mauv.sim.sitl.CONTROLLERS` keys (``controllers=`` of
+#: :func:`control_benchmark`, ``benchmarks/energy_breakdown.py``): row → (SITL controller, attitude
+#: law, ModelBasedParams overrides). ``model_based_full`` is eq. 9.6 on the full quaternion error
+#: (eqs. 9.9–9.13), the pairing of thesis §9.2 / Figs. 9.3–9.4; ``model_based`` takes the
+#: controller file's ``attitude.law`` (segmented).
+TABLE_VARIANTS = {"model_based_full": ("model_based", "full", {})}
 ATTITUDE_SCENARIOS = ("ramp_step", "mixed")
 JOYSTICK_SCENARIOS = ("joystick_yaw", "joystick_mixed")
 LOG_EVERY = 4
+
+
+def with_attitude_law(ctrl, law: str, **model_based):
+    """``ctrl`` (a :class:`~mauv.control.config.ControllerSet`) with its file's ``attitude.law`` set
+    to ``law`` ('segmented' or 'full') and ``model_based`` fields of its
+    :class:`~mauv.control.model_based.ModelBasedParams` replaced. The model-based mode takes its
+    attitude error from that entry (:func:`mauv.control.modes.controller_system`); the thesis'
+    model-based controller (§9.2, Figs. 9.3–9.4) is built on the full quaternion error of eqs. 9.9–9.13."""
+    import dataclasses
+
+    from mauv.core.pytree import replace
+
+    cfg = ctrl.config.model_copy(update={"attitude": ctrl.config.attitude.model_copy(update={"law": law})})
+    return dataclasses.replace(ctrl, config=cfg, model_based=replace(ctrl.model_based, **model_based))
+
+
+def table_controller(ctrl, name: str):
+    """(SITL controller key, ControllerSet) of a :data:`TABLE_CONTROLLERS` row."""
+    if name in TABLE_VARIANTS:
+        key, law, overrides = TABLE_VARIANTS[name]
+        return key, with_attitude_law(ctrl, law, **overrides)
+    return name, ctrl
 
 
 def reversal_times(throttle, time_s, deadband: float = REVERSAL_DEADBAND) -> list[np.ndarray]:
@@ -226,7 +254,8 @@ def monte_carlo_batch(vp, suite, ctrl, n: int, *, controller="model_based", scen
 
     sched, changes = sitl.schedule(scenario)
     plants, factors = perturbed_plants(vp, n, spread, seed)
-    system, params = sitl.sitl_system(vp, suite, ctrl, controller, sched)
+    key, ctrl = table_controller(ctrl, controller)
+    system, params = sitl.sitl_system(vp, suite, ctrl, key, sched)
     params["plant"] = plants
     x0 = jax.tree_util.tree_map(lambda x: np.broadcast_to(np.asarray(x), (n, *np.shape(x))).copy(), rest_state(vp))
     shared = [b.name for b in system.blocks if b.name != "plant"]
@@ -314,7 +343,8 @@ def control_benchmark(
     table, rates = [], []
     for name in controllers + ("manual",):
         scenarios = JOYSTICK_SCENARIOS if name == "manual" else ATTITUDE_SCENARIOS
-        system, params = sitl.sitl_system(vp, spec, ctrl, name)
+        key, row_ctrl = table_controller(ctrl, name)
+        system, params = sitl.sitl_system(vp, spec, row_ctrl, key)
         assert not sitl.controller_inputs_from_plant(system)
         for scenario in scenarios:
             sched, changes = sitl.schedule(scenario)
@@ -340,7 +370,7 @@ def control_benchmark(
                "no_reversals_literal": all(n == 0 for n in r["reversals_per_motor_max"])} for c, r in ramp.items()}
     beats = {}
     if "px4" in ramp:
-        for c in ("segmented", "model_based"):
+        for c in [c for c in ("segmented", "model_based", "model_based_full") if c in ramp]:
             rows = [r for r in table if r["controller"] == c]
             base = {r["scenario"]: r for r in table if r["controller"] == "px4"}
             beats[c] = {r["scenario"]: {"attitude_rms": r["attitude_rms_deg"] < base[r["scenario"]]["attitude_rms_deg"],
