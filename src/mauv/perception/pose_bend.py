@@ -255,14 +255,8 @@ def bend_pose(bearings, ring, mask, apexes, axes, half_angles, tube: Tube, centr
     NED) the estimated camera pose: the start of the fit, and the heading about e₃ and the roll
     the fit keeps.
     """
-    b = jnp.asarray(bearings, dtype=float)
-    ring = jnp.asarray(ring, dtype=jnp.int32)
-    m = jnp.asarray(mask, dtype=bool)
-    apexes = jnp.asarray(apexes, dtype=float).reshape(-1, 3)
-    axes = jnp.asarray(axes, dtype=float).reshape(-1, 3)
-    half_angles = jnp.asarray(half_angles, dtype=float).reshape(-1)
-    K = apexes.shape[0]
-    v_i, a_i, beta_i = apexes[ring], axes[ring], half_angles[ring]
+    rings = pc.ring_inputs(bearings, ring, mask, apexes, axes, half_angles)
+    b, m, v_i, a_i, beta_i = rings.b, rings.mask, rings.v, rings.a, rings.beta
     R_wc0 = jnp.asarray(R_wc0, dtype=float)
     rzp0 = bend_coordinates(tube, jnp.asarray(centre0, dtype=float))
     u0 = _u(tube, rzp0[2])
@@ -290,12 +284,7 @@ def bend_pose(bearings, ring, mask, apexes, axes, half_angles, tube: Tube, centr
     R_wc = _rotation(lm.theta, u0, R_wc0)
     centre = camera_centre(tube, rzp)
 
-    used = lm.mask
-    n_used = jnp.sum(used)
-    rms = pc.weighted_rms(lm.residuals, used.astype(float))
-    sigma_hat = rms * jnp.sqrt(n_used / jnp.maximum(n_used - 4, 1))
-    cov = pc.covariance(lm.info, sigma_hat)
-    cov_chk = pc.covariance(lm.info, jnp.maximum(sigma_hat, limits.sigma_nominal_rad))
+    rms, cov, cov_chk = pc.fit_covariances(lm, 4, limits)
     offset_std = jnp.sqrt(jnp.maximum(cov[0, 0] + cov[1, 1], 0.0))
     offset_chk = jnp.sqrt(jnp.maximum(cov_chk[0, 0] + cov_chk[1, 1], 0.0))
     tilt_chk = jnp.sqrt(jnp.maximum(cov_chk[3, 3], 0.0))
@@ -304,13 +293,7 @@ def bend_pose(bearings, ring, mask, apexes, axes, half_angles, tube: Tube, centr
     d = b @ R_wc.T
     s, _ = tube_exit(tube, centre, d)
     y = s[:, None] * b
-    good = used & (jnp.abs(lm.residuals) <= 4.0 * jnp.maximum(lm.scale, limits.sigma_nominal_rad))
-    phi_ring = pc.azimuth_about(y, v_i, a_i)
-    in_ring = (ring[None, :] == jnp.arange(K)[:, None]) & good[None, :]
-    ring_points = jnp.sum(in_ring, axis=1)
-    coverage = jax.vmap(lambda mk: pc.arc_coverage_deg(phi_ring, mk))(in_ring)
-    rings_used = ring_points >= limits.min_points
-    n_rings = jnp.sum(rings_used)
+    ring_points, coverage, support = pc.ring_support(y, rings, lm, limits)
 
     tilt = jnp.abs(lm.theta[3])
     in_tube = jnp.hypot(rzp[0] - R, rzp[1]) < r_tube
@@ -318,8 +301,7 @@ def bend_pose(bearings, ring, mask, apexes, axes, half_angles, tube: Tube, centr
     in_arc = (rzp[2] >= -margin) & (rzp[2] <= tube.angle + margin)
     finite = jnp.all(jnp.isfinite(rzp)) & jnp.all(jnp.isfinite(R_wc))
     reason = (
-        jnp.where(n_rings < jnp.minimum(limits.min_rings, K), pc.TOO_FEW_POINTS, 0)
-        | jnp.where(jnp.any(rings_used & ~(coverage >= limits.min_coverage_deg)), pc.PARTIAL_ARC, 0)
+        support
         | jnp.where(~lm.converged, pc.NOT_CONVERGED, 0)
         | jnp.where(~(rms <= limits.max_residual_rad), pc.HIGH_RESIDUAL, 0)
         | jnp.where(~(in_tube & in_arc & (tilt <= limits.max_tilt_rad)), pc.NONPHYSICAL, 0)
@@ -329,7 +311,7 @@ def bend_pose(bearings, ring, mask, apexes, axes, half_angles, tube: Tube, centr
     ).astype(jnp.int32)
     return BendPose(
         centre=centre, R_wc=R_wc, coords=rzp, covariance=cov, phi_std_rad=jnp.sqrt(jnp.maximum(cov[2, 2], 0.0)),
-        offset_std_m=offset_std, residual_rms_rad=rms, n_points=n_used, ring_points=ring_points,
+        offset_std_m=offset_std, residual_rms_rad=rms, n_points=jnp.sum(lm.mask), ring_points=ring_points,
         ring_coverage_deg=coverage, converged=lm.converged, reliable=reason == 0, reason=reason,
     )
 

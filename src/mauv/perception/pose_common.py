@@ -377,6 +377,70 @@ def covariance(info, sigma):
     return sigma**2 * inv
 
 
+# --- shared steps of the ring solvers (pose_pipe, pose_bend) -----------------------------------------
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class RingInputs:
+    """The ridge points and projectors of a ring solver as arrays: bearings ``b`` (N, 3), ``ring``
+    (N,) int32, ``mask`` (N,) bool, projectors ``apexes`` (K, 3), ``axes`` (K, 3), ``half_angles``
+    (K,) and each point's own projector ``v``, ``a``, ``beta`` (camera frame)."""
+
+    b: Any
+    ring: Any
+    mask: Any
+    apexes: Any
+    axes: Any
+    half_angles: Any
+    v: Any
+    a: Any
+    beta: Any
+
+    @property
+    def K(self) -> int:
+        return self.apexes.shape[0]
+
+
+def ring_inputs(bearings, ring, mask, apexes, axes, half_angles) -> RingInputs:
+    """:class:`RingInputs` from the arguments of :func:`mauv.perception.pose_pipe.pipe_pose`."""
+    ring = jnp.asarray(ring, dtype=jnp.int32)
+    apexes = jnp.asarray(apexes, dtype=float).reshape(-1, 3)
+    axes = jnp.asarray(axes, dtype=float).reshape(-1, 3)
+    half_angles = jnp.asarray(half_angles, dtype=float).reshape(-1)
+    return RingInputs(b=jnp.asarray(bearings, dtype=float), ring=ring, mask=jnp.asarray(mask, dtype=bool),
+                      apexes=apexes, axes=axes, half_angles=half_angles, v=apexes[ring], a=axes[ring],
+                      beta=half_angles[ring])
+
+
+def fit_covariances(lm: LMResult, n_params: int, limits: PoseLimits):
+    """``(rms, cov, cov_check)`` of a ring fit: the residual RMS (rad) over the points used, the
+    Gauss–Newton covariance for the residuals' own σ̂ (RMS corrected for the ``n_params`` fitted)
+    and the one for max(σ̂, ``limits.sigma_nominal_rad``) that the UNCERTAIN check uses."""
+    used = lm.mask
+    n_used = jnp.sum(used)
+    rms = weighted_rms(lm.residuals, used.astype(float))
+    sigma_hat = rms * jnp.sqrt(n_used / jnp.maximum(n_used - n_params, 1))
+    return rms, covariance(lm.info, sigma_hat), covariance(lm.info, jnp.maximum(sigma_hat, limits.sigma_nominal_rad))
+
+
+def ring_support(wall_points, rings: RingInputs, lm: LMResult, limits: PoseLimits):
+    """``(ring_points (K,), coverage_deg (K,), reason)`` of a ring fit: the points each ring keeps
+    (inside 4 robust σ), their azimuthal coverage about the projector axis, and the TOO_FEW_POINTS /
+    PARTIAL_ARC bits (fewer than ``limits.min_rings`` rings with ``limits.min_points``; a used ring
+    seen over less than ``limits.min_coverage_deg``)."""
+    K = rings.K
+    good = lm.mask & (jnp.abs(lm.residuals) <= 4.0 * jnp.maximum(lm.scale, limits.sigma_nominal_rad))
+    phi = azimuth_about(wall_points, rings.v, rings.a)
+    in_ring = (rings.ring[None, :] == jnp.arange(K)[:, None]) & good[None, :]
+    ring_points = jnp.sum(in_ring, axis=1)
+    coverage = jax.vmap(lambda mk: arc_coverage_deg(phi, mk))(in_ring)
+    rings_used = ring_points >= limits.min_points
+    reason = (jnp.where(jnp.sum(rings_used) < jnp.minimum(limits.min_rings, K), TOO_FEW_POINTS, 0)
+              | jnp.where(jnp.any(rings_used & ~(coverage >= limits.min_coverage_deg)), PARTIAL_ARC, 0))
+    return ring_points, coverage, reason
+
+
 # --- arc coverage --------------------------------------------------------------------------------
 
 

@@ -37,7 +37,6 @@ from __future__ import annotations
 
 from typing import Any
 
-import jax
 import jax.numpy as jnp
 
 from mauv.core import linalg
@@ -176,14 +175,9 @@ def pipe_pose(
     the pipe radius (m); ``axis0`` (3,) the initial axis (previous estimate), default the mean
     projector axis.
     """
-    b = jnp.asarray(bearings, dtype=float)
-    ring = jnp.asarray(ring, dtype=jnp.int32)
-    m = jnp.asarray(mask, dtype=bool)
-    apexes = jnp.asarray(apexes, dtype=float).reshape(-1, 3)
-    axes = jnp.asarray(axes, dtype=float).reshape(-1, 3)
-    half_angles = jnp.asarray(half_angles, dtype=float).reshape(-1)
-    K = apexes.shape[0]
-    v_i, a_i, beta_i = apexes[ring], axes[ring], half_angles[ring]
+    rings = pc.ring_inputs(bearings, ring, mask, apexes, axes, half_angles)
+    b, m, axes = rings.b, rings.mask, rings.axes
+    v_i, a_i, beta_i = rings.v, rings.a, rings.beta
     mean_axis = pc.normalize(jnp.sum(axes, axis=0))
     a0 = mean_axis if axis0 is None else pc.normalize(jnp.asarray(axis0, dtype=float))
 
@@ -210,12 +204,9 @@ def pipe_pose(
 
     used = lm.mask
     n_used = jnp.sum(used)
-    rms = pc.weighted_rms(lm.residuals, used.astype(float))
-    sigma_hat = rms * jnp.sqrt(n_used / jnp.maximum(n_used - 4, 1))
-    cov = pc.covariance(lm.info, sigma_hat)
+    rms, cov, cov_chk = pc.fit_covariances(lm, 4, limits)
     tilt_std = jnp.sqrt(jnp.maximum(cov[0, 0] + cov[1, 1], 0.0))
     offset_std = jnp.sqrt(jnp.maximum(cov[2, 2] + cov[3, 3], 0.0))
-    cov_chk = pc.covariance(lm.info, jnp.maximum(sigma_hat, limits.sigma_nominal_rad))
     tilt_chk = jnp.sqrt(jnp.maximum(cov_chk[0, 0] + cov_chk[1, 1], 0.0))
     offset_chk = jnp.sqrt(jnp.maximum(cov_chk[2, 2] + cov_chk[3, 3], 0.0))
 
@@ -223,19 +214,12 @@ def pipe_pose(
     _, y, grad, _ = _wall_hit(b, axis, centre, radius)
     dist_tri = jnp.linalg.norm(pts - centre - ((pts - centre) @ axis)[:, None] * axis, axis=-1)
     rms_m = pc.weighted_rms(dist_tri - radius, (used & tri_ok).astype(float))
-    good = used & (jnp.abs(lm.residuals) <= 4.0 * jnp.maximum(lm.scale, limits.sigma_nominal_rad))
-    phi = pc.azimuth_about(y, v_i, a_i)
-    in_ring = (ring[None, :] == jnp.arange(K)[:, None]) & good[None, :]
-    ring_points = jnp.sum(in_ring, axis=1)
-    coverage = jax.vmap(lambda mk: pc.arc_coverage_deg(phi, mk))(in_ring)
-    rings_used = ring_points >= limits.min_points
-    n_rings = jnp.sum(rings_used)
+    ring_points, coverage, support = pc.ring_support(y, rings, lm, limits)
 
     tilt = jnp.arccos(jnp.clip(axis @ mean_axis, -1.0, 1.0))
     finite = jnp.all(jnp.isfinite(axis)) & jnp.all(jnp.isfinite(offset))
     reason = (
-        jnp.where(n_rings < jnp.minimum(limits.min_rings, K), pc.TOO_FEW_POINTS, 0)
-        | jnp.where(jnp.any(rings_used & ~(coverage >= limits.min_coverage_deg)), pc.PARTIAL_ARC, 0)
+        support
         | jnp.where(~lm.converged, pc.NOT_CONVERGED, 0)
         | jnp.where(~(rms <= limits.max_residual_rad), pc.HIGH_RESIDUAL, 0)
         | jnp.where(~((jnp.linalg.norm(offset) < radius) & (tilt <= limits.max_tilt_rad)), pc.NONPHYSICAL, 0)
