@@ -304,3 +304,35 @@ def test_closed_loop_through_a_bend_on_the_structured_light_fix(tmp_path):
     assert along_in_arc.mean() > 0.5
     after = np.flatnonzero(in_arc)[-1] + 1
     assert err[after:].max() < 0.04, err[after:].max()  # 26 mm: odometry along the next straight
+
+
+def test_a_bend_fit_to_the_next_straights_rings_is_rejected_by_the_map(lab, measure_batch):
+    """The camera has left the bend (0–0.4 m into the next straight) while the estimate lags 2–10 cm
+    inside the arc: the torus fit of the cylinder's rings converges to a plausible residual (it
+    would hold the estimate 43 mm or more back), but it puts light where the map has no wall
+    within τ — rejected (INCONSISTENT) — and the frame falls back to the straight's radial fix,
+    exact radially. With the estimate right, a frame 85 % of the way through the bend stays good."""
+    prims, geom = lab
+    params = sensor.structured_light_params(geometry=geom, sigma_px=0.5)
+    arc, nxt = prims[_arcs(prims)[0]], prims[1]
+    assert np.allclose(arc.end, nxt.start)
+    p, q, p_e = [], [], []
+    for s_true in (0.0, 0.05, 0.2, 0.4):
+        for lag in (0.02, 0.1):
+            x = nxt.tangent_at(s_true)
+            qq = np.asarray(quat.from_euler(0.0, 0.0, math.atan2(x[1], x[0])))
+            p.append(nxt.point_at(s_true) + 0.003 * nxt.e2 - _rot(qq) @ T_BC)
+            q.append(qq)
+            pe, _ = _pose_in_bend(arc, 1.0 - lag / arc.length, 0.0, 0.0)
+            p_e.append(pe)
+    p, q, p_e = np.array(p), np.array(q), np.array(p_e)
+    m = _measure(measure_batch, params, p, q, p_e, q, np.full(3, math.radians(0.3)))
+    assert m["in_bend"].all()
+    assert np.all(m["bend_reason"] & pc.INCONSISTENT), [pc.describe_reason(c) for c in m["bend_reason"]]
+    assert m["reliable"].all() and not m["along_valid"].any()
+    np.testing.assert_allclose(m["map_axis"], np.broadcast_to(nxt.e1, p.shape), atol=1e-12)
+    radial = (m["fix"] - p) - ((m["fix"] - p) @ nxt.e1)[:, None] * nxt.e1
+    assert np.max(np.linalg.norm(radial, axis=1)) < 0.0015
+    p_in, q_in = _pose_in_bend(arc, 0.85, 0.004, -0.002)
+    m = _measure(measure_batch, params, p_in[None], q_in[None], p_in[None], q_in[None], np.full(3, math.radians(0.3)))
+    assert m["reliable"][0] and m["bend_reason"][0] == 0 and m["along_valid"][0]

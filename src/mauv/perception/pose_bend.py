@@ -228,7 +228,9 @@ class BendPose:
     covariance (4, 4) of the local step (ρ, ζ in m, φ, α in rad), ``phi_std_rad``,
     ``offset_std_m`` (RMS of the cross-section position error), residual RMS (rad), points used
     (total and per ring), ring coverage (deg), ``converged``, ``reliable`` and ``reason``
-    (:mod:`mauv.perception.pose_common` bits)."""
+    (:mod:`mauv.perception.pose_common` bits); ``wall_points`` (N, 3, NED) where the solution puts
+    each bearing's light on the torus, and ``used`` (N,) the points the fit kept — for a check
+    against the map (the torus is the wall only inside the bend's sector)."""
 
     centre: Any
     R_wc: Any
@@ -243,6 +245,8 @@ class BendPose:
     converged: Any
     reliable: Any
     reason: Any
+    wall_points: Any = None
+    used: Any = None
 
 
 def bend_pose(bearings, ring, mask, apexes, axes, half_angles, tube: Tube, centre0, R_wc0,
@@ -313,6 +317,7 @@ def bend_pose(bearings, ring, mask, apexes, axes, half_angles, tube: Tube, centr
         centre=centre, R_wc=R_wc, coords=rzp, covariance=cov, phi_std_rad=jnp.sqrt(jnp.maximum(cov[2, 2], 0.0)),
         offset_std_m=offset_std, residual_rms_rad=rms, n_points=jnp.sum(lm.mask), ring_points=ring_points,
         ring_coverage_deg=coverage, converged=lm.converged, reliable=reason == 0, reason=reason,
+        wall_points=centre + y @ R_wc.T, used=lm.mask,
     )
 
 

@@ -61,8 +61,13 @@ One camera frame (every 1/rate_hz s)
    1σ = ρ·√(σ_φ² + n σ_ε²), σ_ε the attitude estimate's 1σ about e₃ (input
    ``estimate_attitude_std``: a heading error ε turns the solution rigidly by ε about the bend's
    axis), n = ``attitude_error_frames`` (the frames over which that error is correlated, so that
-   it is not averaged away). A bend fit that fails falls back to the straight's steps 3–5 (the
-   estimate may lag into a bend the camera has left).
+   it is not averaged away). The fit is checked against the map: the torus is the wall only
+   inside the bend's sector, so where more than :data:`MAX_OFF_MAP_FRACTION` of its points lie
+   more than τ + :data:`MAP_TOLERANCE_M` from the network's wall it is rejected
+   (``INCONSISTENT``: the rings lie on the next straight — the camera has left the bend or not
+   entered it yet; such fits are otherwise "good", 4.6 against 3.85 mrad RMS, and hold the
+   estimate 43 mm or more back). A bend fit that fails falls back to the straight's steps 3–5
+   (the estimate may lag into a bend the camera has left).
 4. *Radial fix in NED (estimates only).* Map matching: among the map's straights of that bore,
    those parallel (within :data:`MAX_AXIS_MISMATCH_RAD`) to the measured axis turned to NED with
    q̂, the one whose wall is nearest the estimated camera centre — it may lie up to
@@ -142,6 +147,11 @@ DEFAULT_ATTITUDE_STD_RAD = math.radians(1.0)
 """The attitude estimate's 1σ per Euler angle (rad) when :func:`measure` is not given one."""
 MAX_BEND_ALONG_STD_M = 0.05
 """A bend's along fix is delivered only when its 1σ (m) is below this."""
+MAP_TOLERANCE_M = 0.0005
+"""A bend fit's wall point is off the map when the network's wall lies more than τ + this (m: the
+fit's own error, ≤ 0.1 mm at σ = 0.5 px, with margin) from it."""
+MAX_OFF_MAP_FRACTION = 0.03
+"""A bend fit with more of its points off the map than this fraction is rejected (INCONSISTENT)."""
 
 R1_PIPE_RIG: pose_study.Rig = pose_study.r1_pipe_rig()
 """The contract's "r1_pipe" rig (fisheye 640×480 at t_bc = (0.085, 0, 0) looking forward, rings
@@ -546,8 +556,15 @@ def measure(params: StructuredLightParams, p_true, q_true, p_est, q_est, axis0, 
 
     bend = jax.lax.cond(in_bend, solve_bend, lambda _: _not_solved(solve_bend), None)
     bf = _bend_fix(params, tube, bend, t_bc, R_bc, att_std)
+    # the torus is the wall only inside the bend's sector: where the solution puts light the map
+    # must have wall within the detector's τ (else the rings lie on the next straight: the camera
+    # has left the bend, or not yet entered it, and the torus fit would hold the estimate back)
+    off_map = jnp.abs(geo.clearance(geom, bend.wall_points)) > params.consistency_m + MAP_TOLERANCE_M
+    n_used = jnp.maximum(jnp.sum(bend.used), 1)
+    inconsistent = jnp.sum(bend.used & off_map) > MAX_OFF_MAP_FRACTION * n_used
     reason_bend = (reason_w | bend.reason | jnp.where(finite_in, 0, BAD_INPUT)
-                   | jnp.where(bf["finite"], 0, pc.DEGENERATE)).astype(jnp.int32)
+                   | jnp.where(bf["finite"], 0, pc.DEGENERATE)
+                   | jnp.where(inconsistent, pc.INCONSISTENT, 0)).astype(jnp.int32)
     use_bend = in_bend & (reason_bend == 0)
     # a failed bend fit falls back to the straight's (the truth may have left the bend already,
     # e.g. the estimate lags into it: MATCH_DISTANCE_M)
