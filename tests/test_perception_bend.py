@@ -105,20 +105,7 @@ def test_rings_on_the_torus_lie_on_the_wall_and_on_their_cones(lab):
 
 
 def _pose_in_bend(prim, frac, radial, height, yaw=0.0, pitch=0.0):
-    """Body pose with the CAMERA CENTRE at (frac of the arc, radial offset, height) and body x along
-    the tangent, turned by yaw (about e3) and pitch (about the radial u)."""
-    s = frac * prim.length
-    phi = s / prim.bend_radius
-    u = math.cos(phi) * prim.e1 + math.sin(phi) * prim.e2
-    c = prim.point_at(s) + radial * u + height * prim.e3
-    x = prim.tangent_at(s)
-    z = np.array([0.0, 0.0, 1.0]) - x[2] * x
-    z /= np.linalg.norm(z)
-    R = np.stack([x, np.cross(z, x), z], 1)
-    R = Rotation.from_rotvec(yaw * prim.e3 + pitch * u).as_matrix() @ R
-    qx, qy, qz, qw = Rotation.from_matrix(R).as_quat()
-    q = np.array([qw, qx, qy, qz])
-    return c - R @ T_BC, q
+    return pb.pose_in_bend(prim, frac, radial, height, yaw, pitch, T_BC)
 
 
 @pytest.fixture(scope="module")

@@ -327,3 +327,25 @@ def generators_world(apex_c, axis_c, half_angle, R_wc, centre_w, n_pts: int):
     phi = 2.0 * jnp.pi * jnp.arange(n_pts) / n_pts
     g_c = jax.vmap(lambda a, ax, be: rays.cone_generators(a, ax, be, phi))(apex_c, axis_c, half_angle)
     return centre_w + apex_c @ R_wc.T, g_c @ R_wc.T
+
+
+def pose_in_bend(prim, frac: float, radial: float, height: float, yaw: float = 0.0, pitch: float = 0.0,
+                 t_bc=(0.085, 0.0, 0.0)):
+    """A body pose (NumPy: origin (3,) NED, quaternion (4,) body→NED) with the CAMERA CENTRE (body
+    point ``t_bc``) in the bend ``prim`` (a :class:`mauv.world.geometry.Primitive` of kind arc) at
+    ``frac`` of its arc length, ``radial`` m outward (along u(φ)) and ``height`` m along e₃ off the
+    centerline, body x along the tangent turned by ``yaw`` about e₃ and ``pitch`` about u(φ), body z
+    as near down as that allows. For studies and tests."""
+    import numpy as np
+    from scipy.spatial.transform import Rotation
+
+    s = frac * prim.length
+    phi = s / prim.bend_radius
+    u = np.cos(phi) * prim.e1 + np.sin(phi) * prim.e2
+    c = prim.point_at(s) + radial * u + height * prim.e3
+    x = prim.tangent_at(s)
+    z = np.array([0.0, 0.0, 1.0]) - x[2] * x
+    z /= np.linalg.norm(z)
+    R = Rotation.from_rotvec(yaw * prim.e3 + pitch * u).as_matrix() @ np.stack([x, np.cross(z, x), z], 1)
+    qx, qy, qz, qw = Rotation.from_matrix(R).as_quat()
+    return c - R @ np.asarray(t_bc, dtype=float), np.array([qw, qx, qy, qz])
