@@ -266,3 +266,16 @@ def test_occupancy_reads_a_misbinned_point_as_seen_and_real_losses_as_lost():
     # edge moves by one generator (41, 42 lost, 40's point in 41's slot: 40 and 42 read as lost)
     assert np.flatnonzero(~occ(moved, three | (np.arange(n) == 40))).tolist() == [40, 42]
     assert np.flatnonzero(~occ(pts, three)).tolist() == [40, 41, 42]
+
+
+def test_a_landmark_far_from_the_estimate_is_not_used(lab):
+    """The slow approach to the lab's first bend with the estimate 1.5 m behind the truth: the light
+    is lost exactly as before, but a position more than MAX_OFFSET_M (1 m) from the estimate is not
+    delivered (FAR_FROM_ESTIMATE) — the feature that took the light need not be the map end it was
+    matched to (a tee's branch opening matched to the next straight's far end jumped the estimate
+    4.7 m in a lab mission). With the estimate 0.9 m behind, the fixes come through."""
+    _, out = _frames(lab, "main_1", 1, 0.05, 5.60, 96, est_shift=-1.5)
+    assert not out["along_valid"].any()
+    assert np.sum(out["along_reason"] & lm.FAR_FROM_ESTIMATE) >= 20
+    _, near = _frames(lab, "main_1", 1, 0.05, 5.60, 96, est_shift=-0.9)
+    assert near["along_valid"].sum() >= 20

@@ -111,6 +111,12 @@ MAX_POSE_AGE_S = 0.1
 is at most this old (s; three frames at 30 Hz): tilt and offset change little in 0.1 s."""
 MAX_MEMORY_GAP_S = 0.11
 """The previous frame's constraints count only if that frame is at most this old (s)."""
+MAX_OFFSET_M = 1.0
+"""A landmark more than this (m) from the estimate along the straight is not used: the map end it
+was matched to is then not necessarily the feature that took the light (the lab, seed 1: the
+estimate 0.27 m past the tee in main_2 matched the light lost into the tee's branch to main_2's
+far end, 4.7 m away, and the estimator's along σ of ≈ 1.5 m let the 4.7 m jump through its gate).
+Dead reckoning along the lab's straights (≤ 5.8 m) drifts ≤ 0.8 m (measured)."""
 _BIG = 1e3
 
 # --- reason bits of the along-pipe measurement (0: a landmark measured) -----------------------------
@@ -120,6 +126,7 @@ NOT_A_CUT = 1 << 2
 TOO_WIDE = 1 << 3
 AXIS_MISMATCH = 1 << 4
 NO_MAP = 1 << 5
+FAR_FROM_ESTIMATE = 1 << 6
 _REASONS = {
     NO_CUT: "no ring light is lost (no landmark in view)",
     NO_POSE: "no reliable pipe pose within MAX_POSE_AGE_S to predict the rings from",
@@ -127,6 +134,7 @@ _REASONS = {
     TOO_WIDE: "the position is bracketed too loosely (wider than MAX_BRACKET_M)",
     AXIS_MISMATCH: "the measured pipe axis is not along the map straight of the estimate",
     NO_MAP: "the estimated camera position is not in a straight round pipe of the map",
+    FAR_FROM_ESTIMATE: "the landmark lies more than MAX_OFFSET_M from the estimate along the straight",
 }
 
 

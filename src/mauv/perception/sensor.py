@@ -89,7 +89,8 @@ One camera frame (every 1/rate_hz s)
    detector lost, matched against where the MAP (end of the estimate's straight ahead, in the
    direction of the measured axis through q̂) loses them, bracket the camera's position along the
    straight, with the previous frame's generators shifted by the ESTIMATED travel when that frame
-   measured nothing. A consistent bracket no wider than ``landmarks.MAX_BRACKET_M`` gives
+   measured nothing. A consistent bracket no wider than ``landmarks.MAX_BRACKET_M``, putting the
+   body origin within ``landmarks.MAX_OFFSET_M`` of the estimate along the straight, gives
    ``along_valid`` and ``along_std``; then the fix's along component is the landmark's
    ``o + s_body e₁`` (body origin). A frame with an along fix but no reliable radial pose gives a
    fix whose radial part is the estimate's own (``reliable`` 0: the estimator must not fuse it).
@@ -627,8 +628,10 @@ def measure(params: StructuredLightParams, p_true, q_true, p_est, q_est, axis0, 
     br = lm.bracket(theta, theta_std, visible, seen, memory.visible, memory.seen, prev_ok, shift, shift_std)
     axis_b = R_bc @ axis_p
     s_body = s_end + sgn * br.value - sgn * (t_bc @ axis_b)
-    along = br.ok & usable & jnp.isfinite(s_body)
+    near = jnp.abs(s_body - (p_ref - o) @ e1) <= lm.MAX_OFFSET_M
+    along = br.ok & usable & jnp.isfinite(s_body) & near
     along_reason = (jnp.where(usable, br.reason, 0) | jnp.where(have_pose, 0, lm.NO_POSE)
+                    | jnp.where(br.ok & usable & ~near, lm.FAR_FROM_ESTIMATE, 0)
                     | jnp.where(aligned | ~have_pose, 0, lm.AXIS_MISMATCH) | jnp.where(straight_est, 0, lm.NO_MAP)
                     | jnp.where((reason_w == 0) & finite_in, 0, lm.NO_CUT)).astype(jnp.int32)
     along_reason = jnp.where(along, 0, jnp.where(along_reason == 0, lm.NO_CUT, along_reason))
