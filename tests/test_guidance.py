@@ -451,3 +451,38 @@ def test_closed_loop_through_a_tee_fillet(lab):
     assert float(np.min(query(lab.geometry, pts.reshape(-1, 3)).clearance)) > 0.005
     # it went into the branch and came back out
     assert np.max(pos[:, 0]) > lab.node_position("reducer")[0] - 0.2
+
+
+def test_an_estimate_corrected_back_behind_the_progress_is_followed(step_fn):
+    """An L-shaped leg (1 m north, a 0.3 m-radius quarter circle, 1 m east): dead reckoning ran the
+    estimate 0.5 m into the bend, then a landmark puts it back 0.4 m before the bend, 0.3 m off
+    every segment of the forward window. Without the backward window the progress holds and the
+    surge is 0 (the vehicle waited for ever); with it the progress follows the estimate back and
+    the vehicle drives on (surge > 0). The projection still never crosses the last released stop."""
+    sp = 0.01
+    a = np.stack([np.arange(0.0, 1.0, sp), np.zeros(100), np.zeros(100)], 1)
+    th = np.linspace(0.0, np.pi / 2, 48)[1:]
+    arc = np.stack([1.0 + 0.3 * np.sin(th), 0.3 - 0.3 * np.cos(th), np.zeros_like(th)], 1)
+    b = np.stack([np.full(100, 1.3), 0.3 + np.arange(1, 101) * sp, np.zeros(100)], 1)
+    pts = np.concatenate([a, arc, b])
+    tans = np.gradient(pts, axis=0)
+    tans /= np.linalg.norm(tans, axis=1, keepdims=True)
+    n = len(pts)
+    stop = np.zeros(n)
+    stop[-1] = 1
+    speed = np.full(n, 0.2)
+    speed[-1] = 0.0
+    ref = _reference(pts, tans, np.ones(n), speed, stop, np.zeros(n))
+    params = _params(ref)
+    state = BLOCK.init(params, None)
+    q = _heading_q(EX)
+    for x in np.linspace(0.0, 0.95, 40):
+        state, out = step_fn(params, state, np.array([x, 0.0, 0.0]), q, np.array([0.2, 0.0, 0.0]))
+    # the estimate runs 0.5 m ahead, along the bend
+    for k in range(1, 20):
+        state, out = step_fn(params, state, arc[k], q, np.array([0.2, 0.0, 0.0]))
+    ahead = float(out["progress"])
+    assert ahead > 1.1
+    state, out = step_fn(params, state, np.array([0.6, 0.0, 0.0]), q, np.array([0.05, 0.0, 0.0]))
+    assert float(out["progress"]) == pytest.approx(0.6, abs=0.02)
+    assert float(out["surge_setpoint"]) > 0.0

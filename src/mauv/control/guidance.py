@@ -14,9 +14,13 @@ Law, per update (period h = 1/rate_hz):
    projection may not move backwards (j ≥ k, and on segment k not below the current fraction)
    and not beyond the next **stop** sample that has not been released. Out and back legs run
    along the same pipe, but the return samples lie beyond the target stop, so progress never
-   jumps to the other leg. An estimate farther than ``reject_distance`` across the reference
-   (e.g. before the first position fix) is ignored: progress held, surge 0, heading along the
-   tangent. The cross-track error is clamped to the centred radial clearance (wall radius − hull
+   jumps to the other leg. When no segment of that window lies within ``reject_distance`` of
+   the estimate, the W segments BEHIND k (not before the last released stop) are tried: an
+   estimate corrected back along the pipe (a landmark after dead reckoning ran ahead) otherwise
+   lies behind the progress, off every segment of the window, and the vehicle waited there for
+   ever (the lab perception mission, seed 1). An estimate farther than ``reject_distance`` across
+   the reference in both windows (e.g. before the first position fix) is ignored: progress held,
+   surge 0, heading along the tangent. The cross-track error is clamped to the centred radial clearance (wall radius − hull
    radius): the hull cannot be farther off-centre, so a larger estimate is estimation error and
    must not command a steep dive or turn.
 2. **Line of sight** (Fossen, *Handbook of Marine Craft Hydrodynamics and Motion Control*, 2011,
@@ -239,26 +243,38 @@ def guidance_step(params: GuidanceParams, state: GuidanceState, position, attitu
 
     # 1. windowed monotone projection, gated at the next unreleased stop
     stop_lim = ref.next_stop[jnp.clip(state.released + 1, 0, rows - 1)]
-    idx = state.k + jnp.arange(window)
-    j = jnp.minimum(idx, stop_lim)
-    j1 = jnp.minimum(j + 1, rows - 1)
-    p0, p1 = ref.position[j], ref.position[j1]
-    d = p1 - p0
-    l2 = jnp.sum(d * d, axis=1)
-    lam = jnp.clip(jnp.sum((p - p0) * d, axis=1) / jnp.where(l2 > 1e-18, l2, 1.0), 0.0, 1.0)
-    lam = jnp.where(l2 > 1e-18, lam, 0.0)
-    lam = jnp.where(idx == state.k, jnp.maximum(lam, state.frac), lam)
-    lam = jnp.where(j == stop_lim, 0.0, lam)
-    dist2 = jnp.sum((p0 + lam[:, None] * d - p) ** 2, axis=1)
-    best = jnp.argmin(dist2)
-    jb, lb = j[best], lam[best]
-    # an estimate farther than ``reject_distance`` across the reference cannot be inside the pipe
-    # (e.g. before the first position fix): hold the progress, steer along the tangent, no surge
-    t_c = _normalize(_lerp(ref.tangent[jb], ref.tangent[j1[best]], lb), ref.tangent[jb])
-    e_c = p - (p0[best] + lb * d[best])
-    lateral = e_c - jnp.dot(e_c, t_c) * t_c
-    valid = jnp.sum(lateral * lateral) <= params.reject_distance ** 2
+
+    def project(idx, monotone):
+        j = jnp.minimum(idx, stop_lim)
+        j1 = jnp.minimum(j + 1, rows - 1)
+        p0, p1 = ref.position[j], ref.position[j1]
+        d = p1 - p0
+        l2 = jnp.sum(d * d, axis=1)
+        lam = jnp.clip(jnp.sum((p - p0) * d, axis=1) / jnp.where(l2 > 1e-18, l2, 1.0), 0.0, 1.0)
+        lam = jnp.where(l2 > 1e-18, lam, 0.0)
+        if monotone:
+            lam = jnp.where(idx == state.k, jnp.maximum(lam, state.frac), lam)
+        lam = jnp.where(j == stop_lim, 0.0, lam)
+        dist2 = jnp.sum((p0 + lam[:, None] * d - p) ** 2, axis=1)
+        best = jnp.argmin(dist2)
+        jb, lb = j[best], lam[best]
+        # an estimate farther than ``reject_distance`` across the reference cannot be inside the pipe
+        t_c = _normalize(_lerp(ref.tangent[jb], ref.tangent[j1[best]], lb), ref.tangent[jb])
+        e_c = p - (p0[best] + lb * d[best])
+        lateral = e_c - jnp.dot(e_c, t_c) * t_c
+        return jb, lb, jnp.sum(lateral * lateral) <= params.reject_distance ** 2
+
+    jb, lb, valid = project(state.k + jnp.arange(window), True)
+    # an estimate corrected BACK along the pipe (a landmark after dead reckoning that ran ahead)
+    # lies behind the progress: look back over the same window, not past the last released stop
+    # (so an out leg is never taken for its return leg); only when the forward projection fails
+    back = jnp.maximum(state.k - window + 1 + jnp.arange(window), jnp.maximum(state.released, 0))
+    jb_b, lb_b, valid_b = project(back, False)
+    use_back = ~valid & valid_b
+    jb, lb, valid = jnp.where(use_back, jb_b, jb), jnp.where(use_back, lb_b, lb), valid | valid_b
+    # else (e.g. before the first position fix): hold the progress, steer along the tangent, no surge
     jb, lb = jnp.where(valid, jb, state.k), jnp.where(valid, lb, state.frac)
+    j = jnp.minimum(jnp.where(use_back, jb, state.k) + jnp.arange(window), stop_lim)  # the read-ahead window
     # the end of segment j is the start of j + 1 (so a stop is reached when the projection gets there)
     step_on = (lb >= 1.0) & (jb < stop_lim)
     jb, lb = jnp.where(step_on, jb + 1, jb), jnp.where(step_on, 0.0, lb)
