@@ -33,15 +33,19 @@ from __future__ import annotations
 
 import argparse
 import json
+import time
 
 import jax
 import numpy as np
 
 import mauv  # noqa: F401  (float64)
 from mauv.bench import control as bc
+from mauv.bench import machine_info
 from mauv.sim import sitl
 
 VARIANTS = bc.TABLE_CONTROLLERS + tuple(bc.TABLE_VARIANTS)
+#: The attitudes (roll, pitch, yaw °) the scenarios hold: ramp_step's end, mixed's first and second.
+HELD_ATTITUDES_DEG = ((0.0, 45.0, 180.0), (20.0, -30.0, 90.0), (-15.0, 20.0, -45.0))
 
 
 def controller_variant(ctrl, variant: str):
@@ -151,7 +155,19 @@ def main(argv=None):
     ap.add_argument("--scenarios", nargs="+", default=list(bc.ATTITUDE_SCENARIOS), choices=bc.ATTITUDE_SCENARIOS)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", action="store_true", help="one JSON line per run instead of the table")
+    ap.add_argument("--floors", action="store_true",
+                    help="only print static_hold's bus power for the held attitudes of the scenarios (one JSON line each)")
     args = ap.parse_args(argv)
+    if args.floors:
+        from mauv.core import quaternion as quat
+        from mauv.vehicle.design import build_params, load_design
+
+        vp = build_params(load_design("r1"))
+        for euler in HELD_ATTITUDES_DEG:
+            q = np.asarray(quat.from_euler(*np.radians(euler)))
+            print(json.dumps({"static_hold": "r1", "euler_deg": euler, "bus_w": static_hold(vp, q)["bus_w"],
+                              "machine": machine_info(), "date": time.strftime("%Y-%m-%d")}))
+        return None
     from mauv.core.config import enable_compilation_cache
 
     enable_compilation_cache()

@@ -90,6 +90,10 @@ def test_params_reject_bad_rigs_and_worlds(straight):
         sensor.structured_light_params(geometry=straight, sigma_px=-1.0)
     with pytest.raises(ValueError, match=r"dropout_probability: got 1.0"):
         sensor.structured_light_params(geometry=straight, dropout_probability=1.0)
+    with pytest.raises(ValueError, match=r"attitude_error_correlation_s: got -0.5.*>= 0 \(s\)"):
+        sensor.structured_light_params(geometry=straight, attitude_error_correlation_s=-0.5)
+    with pytest.raises(ValueError, match=r"frame_rate_hz: got nan"):
+        sensor.structured_light_params(geometry=straight, frame_rate_hz=float("nan"))
     rig = sensor.R1_PIPE_RIG
     bad_axis = dataclasses.replace(rig, axis_b=np.array([[1.0, 0.1, 0.0], [1.0, 0.0, 0.0]]))
     with pytest.raises(ValueError, match=r"axis_b\[0\].*unit vector"):

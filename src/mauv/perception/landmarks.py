@@ -131,7 +131,7 @@ _REASONS = {
     NO_CUT: "no ring light is lost (no landmark in view)",
     NO_POSE: "no reliable pipe pose within MAX_POSE_AGE_S to predict the rings from",
     NOT_A_CUT: "light is lost where the map does not predict it (or comes back): no consistent position",
-    TOO_WIDE: "the position is bracketed too loosely (wider than MAX_BRACKET_M)",
+    TOO_WIDE: "the position is too uncertain (bracket wider than MAX_BRACKET_M; in a bend, σ over sensor.MAX_BEND_ALONG_STD_M)",
     AXIS_MISMATCH: "the measured pipe axis is not along the map straight of the estimate",
     NO_MAP: "the estimated camera position is not in a straight round pipe of the map",
     FAR_FROM_ESTIMATE: "the landmark lies more than MAX_OFFSET_M from the estimate along the straight",
@@ -140,10 +140,7 @@ _REASONS = {
 
 def describe_reason(code: int) -> str:
     """Words for a landmark reason bit mask ('landmark measured' for 0)."""
-    code = int(code)
-    if code == 0:
-        return "landmark measured"
-    return "; ".join(text for bit, text in _REASONS.items() if code & bit) or f"unknown bits {code}"
+    return pc.describe_bits(code, _REASONS, ok="landmark measured")
 
 
 # --- step 1: the rings of the measured pipe ----------------------------------------------------------

@@ -245,8 +245,8 @@ class BendPose:
     converged: Any
     reliable: Any
     reason: Any
-    wall_points: Any = None
-    used: Any = None
+    wall_points: Any
+    used: Any
 
 
 def bend_pose(bearings, ring, mask, apexes, axes, half_angles, tube: Tube, centre0, R_wc0,

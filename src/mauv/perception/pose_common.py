@@ -65,16 +65,24 @@ _REASONS = {
 }
 
 
-def describe_reason(code: int) -> str:
-    """Human-readable list of the reasons set in a reason bit mask (``'reliable'`` for 0)."""
+def describe_bits(code: int, table: dict, ok: str = "reliable", rest=None) -> str:
+    """Words for the bits of a reason mask: ``ok`` for 0, else the ``table`` texts of the bits set
+    ("; "-joined) and, for bits the table does not name, ``rest(bits)`` (default
+    "unknown bits 0x…"). The reason masks of the pose solvers, the structured-light sensor and
+    the landmarks all read through this."""
     code = int(code)
     if code == 0:
-        return "reliable"
-    parts = [text for bit, text in _REASONS.items() if code & bit]
-    unknown = code & ~sum(_REASONS)
+        return ok
+    parts = [text for bit, text in table.items() if code & bit]
+    unknown = code & ~sum(table)
     if unknown:
-        parts.append(f"unknown bits {unknown:#x}")
+        parts.append(rest(unknown) if rest is not None else f"unknown bits {unknown:#x}")
     return "; ".join(parts)
+
+
+def describe_reason(code: int) -> str:
+    """Human-readable list of the reasons set in a reason bit mask (``'reliable'`` for 0)."""
+    return describe_bits(code, _REASONS)
 
 
 @dataclasses.dataclass(frozen=True)

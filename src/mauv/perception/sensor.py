@@ -181,14 +181,7 @@ _SENSOR_REASONS = {
 def describe_reason(code: int) -> str:
     """Words for a :class:`StructuredLightFix` reason bit mask ('reliable' for 0): the sensor's own
     bits (:data:`NOT_STRAIGHT` …) and the pose solver's (:func:`mauv.perception.pose_common.describe_reason`)."""
-    code = int(code)
-    if code == 0:
-        return "reliable"
-    parts = [text for bit, text in _SENSOR_REASONS.items() if code & bit]
-    rest = code & ~sum(_SENSOR_REASONS)
-    if rest:
-        parts.append(pc.describe_reason(rest))
-    return "; ".join(parts)
+    return pc.describe_bits(code, _SENSOR_REASONS, rest=pc.describe_reason)
 
 
 @pytree_dataclass
@@ -552,20 +545,20 @@ def measure(params: StructuredLightParams, p_true, q_true, p_est, q_est, axis0, 
                                    limits=params.limits)
 
     def solve_bend(_):
-        return pose_bend.bend_pose(b, ring, mask, params.apex_c, params.axis_c, params.half_angle, tube, c_est,
+        bend = pose_bend.bend_pose(b, ring, mask, params.apex_c, params.axis_c, params.half_angle, tube, c_est,
                                    R_wc, limits=params.limits)
+        # the torus is the wall only inside the bend's sector: where the solution puts light the map
+        # must have wall within the detector's τ (else the rings lie on the next straight: the camera
+        # has left the bend, or not yet entered it, and the torus fit would hold the estimate back)
+        off_map = jnp.abs(geo.clearance(geom, bend.wall_points)) > params.consistency_m + MAP_TOLERANCE_M
+        inconsistent = jnp.sum(bend.used & off_map) > MAX_OFF_MAP_FRACTION * jnp.maximum(jnp.sum(bend.used), 1)
+        reason = (bend.reason | jnp.where(inconsistent, pc.INCONSISTENT, 0)).astype(bend.reason.dtype)
+        return replace(bend, reason=reason, reliable=reason == 0)
 
     bend = jax.lax.cond(in_bend, solve_bend, lambda _: _not_solved(solve_bend), None)
     bf = _bend_fix(params, tube, bend, t_bc, R_bc, att_std)
-    # the torus is the wall only inside the bend's sector: where the solution puts light the map
-    # must have wall within the detector's τ (else the rings lie on the next straight: the camera
-    # has left the bend, or not yet entered it, and the torus fit would hold the estimate back)
-    off_map = jnp.abs(geo.clearance(geom, bend.wall_points)) > params.consistency_m + MAP_TOLERANCE_M
-    n_used = jnp.maximum(jnp.sum(bend.used), 1)
-    inconsistent = jnp.sum(bend.used & off_map) > MAX_OFF_MAP_FRACTION * n_used
     reason_bend = (reason_w | bend.reason | jnp.where(finite_in, 0, BAD_INPUT)
-                   | jnp.where(bf["finite"], 0, pc.DEGENERATE)
-                   | jnp.where(inconsistent, pc.INCONSISTENT, 0)).astype(jnp.int32)
+                   | jnp.where(bf["finite"], 0, pc.DEGENERATE)).astype(jnp.int32)
     use_bend = in_bend & (reason_bend == 0)
     # a failed bend fit falls back to the straight's (the truth may have left the bend already,
     # e.g. the estimate lags into it: MATCH_DISTANCE_M)
@@ -649,7 +642,7 @@ def measure(params: StructuredLightParams, p_true, q_true, p_est, q_est, axis0, 
     reason = jnp.where(use_bend, 0, reason).astype(jnp.int32)
     reliable = use_bend | reliable
     along = jnp.where(use_bend, along_bend, along)
-    along_reason = jnp.where(use_bend, jnp.where(along_bend, 0, lm.NO_CUT), along_reason).astype(jnp.int32)
+    along_reason = jnp.where(use_bend, jnp.where(along_bend, 0, lm.TOO_WIDE), along_reason).astype(jnp.int32)
     fix = jnp.where(use_bend, bf["fix"], fix)
     e1 = jnp.where(use_bend, bf["tangent"], e1)
     off = jnp.where(use_bend, bf["offset"], off)
