@@ -24,7 +24,7 @@ from mauv.core.block import Block
 from mauv.core.pytree import pytree_dataclass, replace
 from mauv.mission import planner as pl
 from mauv.mission.reference import Reference, start_pose
-from mauv.sim.runner import simulate_batch
+from mauv.sim.runner import simulate, simulate_batch
 from mauv.sim.system import System
 from mauv.world.geometry import query
 from mauv.world.network import load_world
@@ -486,3 +486,115 @@ def test_an_estimate_corrected_back_behind_the_progress_is_followed(step_fn):
     state, out = step_fn(params, state, np.array([0.6, 0.0, 0.0]), q, np.array([0.05, 0.0, 0.0]))
     assert float(out["progress"]) == pytest.approx(0.6, abs=0.02)
     assert float(out["surge_setpoint"]) > 0.0
+
+
+# ------------------------------------------------------------------- confirmed arrival at the end
+
+CONFIRMING = GuidanceBlock("guidance", window=64, confirm_arrival=True)
+
+
+def _straight_to_an_end(length=1.0, spacing=0.01):
+    m = int(round(length / spacing)) + 1
+    pts = np.stack([np.linspace(0.0, length, m), np.zeros(m), np.zeros(m)], 1)
+    stop = np.zeros(m)
+    stop[-1] = 1
+    return _reference(pts, np.tile(EX, (m, 1)), np.ones(m), np.where(stop > 0, 0.0, 0.2), stop, np.zeros(m), pad=10)
+
+
+@pytest.fixture(scope="module")
+def confirming_step():
+    return jax.jit(lambda p, s, pos, q, vel, sd: CONFIRMING.step(
+        p, s, {"position": pos, "attitude": q, "velocity": vel, "position_std_max": sd}, 0.0))
+
+
+def test_the_last_stop_waits_for_a_sure_estimate(confirming_step, step_fn):
+    """At the end point, at rest, with the estimate's σ 0.5 m: not done, creeping on forward at the
+    creep speed (also 0.3 m past the end and for a NaN σ); σ 5 mm with the estimate corrected
+    back 5 cm before the end: it drives on to the end and is done there; σ still 0.5 m at 1 m of
+    estimated travel past the end: the search ends (done, not confirmed, surge 0). The block
+    without ``confirm_arrival`` is done at the end whatever the σ."""
+    ref = _straight_to_an_end()
+    params = _params(ref, creep_speed=0.03, arrival_std=0.02, arrival_search=1.0)
+    q, rest, moving = _heading_q(EX), jnp.zeros(3), jnp.array([0.03, 0.0, 0.0])
+    state = CONFIRMING.init(params, None)
+    state, out = confirming_step(params, state, np.array([0.7, 0, 0]), q, jnp.array([0.2, 0, 0]), 0.5)
+    for x, sd in ((1.0, 0.5), (1.0, np.nan), (1.3, 0.5)):
+        for _ in range(3):
+            state, out = confirming_step(params, state, np.array([x, 0, 0]), q, rest if x == 1.0 else moving, sd)
+        assert float(out["done"]) == 0.0 and float(out["searching"]) == 1.0, (x, sd)
+        assert float(out["surge_setpoint"]) == pytest.approx(0.03, abs=1e-12), (x, sd)
+        assert float(out["arrival_confirmed"]) == 0.0
+    # a landmark: the estimate jumps back 5 cm before the end, σ 5 mm
+    state, out = confirming_step(params, state, np.array([0.95, 0, 0]), q, moving, 0.005)
+    assert float(out["done"]) == 0.0 and float(out["searching"]) == 0.0
+    assert float(out["arrival_confirmed"]) == 1.0 and float(out["surge_setpoint"]) > 0.0
+    state, out = confirming_step(params, state, np.array([1.0, 0, 0]), q, rest, 0.005)
+    assert float(out["done"]) == 1.0
+    # a search that finds nothing: 1 m past the end it stops there
+    state = CONFIRMING.init(params, None)
+    state, out = confirming_step(params, state, np.array([0.7, 0, 0]), q, jnp.array([0.2, 0, 0]), 0.5)
+    state, out = confirming_step(params, state, np.array([1.99, 0, 0]), q, moving, 0.5)
+    assert float(out["done"]) == 0.0 and float(out["searching"]) == 1.0
+    state, out = confirming_step(params, state, np.array([2.01, 0, 0]), q, moving, 0.5)
+    assert float(out["done"]) == 1.0 and float(out["surge_setpoint"]) == 0.0
+    assert float(out["arrival_confirmed"]) == 0.0
+    # without confirm_arrival the end point is the end
+    state = BLOCK.init(params, None)
+    state, out = step_fn(params, state, np.array([0.7, 0, 0]), q, jnp.array([0.2, 0, 0]))
+    state, out = step_fn(params, state, np.array([1.0, 0, 0]), q, rest)
+    assert float(out["done"]) == 1.0
+
+
+@pytree_dataclass
+class DeadReckoningParams:
+    lead: jnp.ndarray        # m the estimate runs ahead along +x until the end is in sight
+    sight: jnp.ndarray       # x (m) from which the end's landmark is seen
+
+
+@dataclass(frozen=True)
+class DeadReckoning(Block):
+    """A dead-reckoned estimate of the kinematic vehicle: ``lead`` metres ahead along +x with a
+    1 m σ until the vehicle reaches x = ``sight`` (the end's landmark), exact (σ 3 mm) from then on."""
+
+    inputs: ClassVar[tuple[str, ...]] = ("position", "attitude", "velocity")
+
+    def init(self, params, key):
+        return jnp.zeros(())
+
+    def step(self, params, state, inputs, t):
+        p = jnp.asarray(inputs["position"], float)
+        seen = (state > 0) | (p[0] >= params.sight)
+        est = jnp.where(seen, p, p + jnp.stack([params.lead, 0.0, 0.0]))
+        return jnp.where(seen, 1.0, 0.0), {"position": est, "attitude": inputs["attitude"], "velocity": inputs["velocity"],
+                                           "position_std_max": jnp.where(seen, 0.003, 1.0)}
+
+
+@pytest.mark.parametrize("confirm", [True, False])
+def test_closed_loop_a_dead_reckoning_lead_is_flown_out_at_the_end(confirm):
+    """Kinematic vehicle along a 2 m straight to its end point; the estimate leads the truth by
+    0.3 m until the true vehicle is 5 cm from the end (where a real end's landmark comes into
+    sight). With the confirmed arrival the mission ends with the TRUE vehicle within the stop
+    tolerance of the end; without it, 0.3 m short — where the estimate said it was."""
+    ref = _straight_to_an_end(2.0)
+    block = GuidanceBlock("guidance", rate_hz=50.0, confirm_arrival=confirm)
+    connections = {"guidance.position": "est.position", "guidance.attitude": "est.attitude",
+                   "guidance.velocity": "est.velocity", "est.position": "vehicle.position",
+                   "est.attitude": "vehicle.attitude", "est.velocity": "vehicle.velocity",
+                   "vehicle.attitude_setpoint": "guidance.attitude_setpoint",
+                   "vehicle.surge_setpoint": "guidance.surge_setpoint"}
+    if confirm:
+        connections["guidance.position_std_max"] = "est.position_std_max"
+    dt = 0.02
+    system = System([block, DeadReckoning("est"), Kinematic("vehicle")], connections, dt)
+    kin = KinParams(p0=jnp.zeros(3), q0=_heading_q(EX), tau_u=jnp.asarray(0.5), tau_q=jnp.asarray(0.15), dt=jnp.asarray(dt))
+    gp = _params(ref, creep_speed=0.03, arrival_std=0.02, arrival_search=1.0)
+    result = simulate(system, {"guidance": gp, "est": DeadReckoningParams(lead=jnp.asarray(0.3), sight=jnp.asarray(1.95)),
+                               "vehicle": kin}, 60.0, jax.random.key(0), log_every=1)
+    done = np.flatnonzero(result.signals["guidance.done"] > 0.5)
+    assert done.size, "the mission never ended"
+    x_end = float(result.signals["vehicle.position"][done[0], 0])
+    if confirm:
+        assert x_end == pytest.approx(2.0, abs=0.012)
+        assert result.signals["guidance.searching"].max() == 1.0
+    else:
+        assert x_end == pytest.approx(1.7, abs=0.012)

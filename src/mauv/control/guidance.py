@@ -52,6 +52,16 @@ Law, per update (period h = 1/rate_hz):
    is released. With ``stop_dwell`` > 0 it first holds the stop point (surge k_hold d) that long,
    so it turns at rest. The last sample's stop ends the mission (``done`` = 1, ``phase`` = 2). A
    reference sample's own ``lookahead`` (> 0, e.g. on a bend's chords) replaces Δ there.
+   **Confirmed arrival** (a block built with ``confirm_arrival``; input ``position_std_max``, the
+   estimator's largest position 1σ, √λ_max of its 3×3 position covariance): the last stop counts
+   as reached only while that σ is at most ``arrival_std``. Until then the vehicle creeps on at
+   ``creep_speed`` along the last tangent, past the stop point, looking for what will fix its
+   position (the end's landmark, for a dead-reckoned estimate), for at most ``arrival_search``
+   metres of estimated travel past the stop; once the σ is small again the stop is approached
+   as usual (an estimate now behind the stop drives on to it, one ahead backs up onto it).
+   Without it the mission ends where the estimate says home, however far dead reckoning has
+   run ahead. A search that exhausts ``arrival_search`` ends the mission where it is
+   (``arrival_confirmed`` 0). Output ``searching``: 1 while creeping on.
 5. **Rate feed-forward** (``rate_feedforward`` gain, 0 = off): the set-point's x axis follows the
    lead tangent t(s) while the reference point moves along +s at the commanded speed v, so it
    turns at ω = v · t × dt/ds (NED; the same for both heading signs, since x = ±t), output in the
@@ -66,7 +76,7 @@ All in ``jax.numpy``, no Python control flow on traced values (jit/vmap safe).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, ClassVar
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -79,7 +89,7 @@ from mauv.core.pytree import pytree_dataclass
 Array = Any
 
 _DOWN = jnp.asarray([0.0, 0.0, 1.0])
-_SHAPES = {"position": (3,), "attitude": (4,), "velocity": (3,)}
+_SHAPES = {"position": (3,), "attitude": (4,), "velocity": (3,), "position_std_max": ()}
 
 
 @pytree_dataclass
@@ -102,8 +112,9 @@ class GuidanceParams:
     estimated lateral velocity R(q̂)v̂ ⟂ t — damping for a hull whose course lags its heading and
     which the pipe pushes off-centre); ``stop_dwell`` (s: after arriving at a stop the vehicle
     holds the stop point this long before it turns, so that it turns at rest — a hull that turns
-    while it still moves slides sideways, it has no sway force to stop that); ``dt`` (s, the block
-    period).
+    while it still moves slides sideways, it has no sway force to stop that); ``arrival_std`` /
+    ``arrival_search`` (m: the confirmed arrival of a ``confirm_arrival`` block, module docstring,
+    item 4); ``dt`` (s, the block period).
     """
 
     reference: Any
@@ -128,6 +139,8 @@ class GuidanceParams:
     rate_feedforward: Array
     dt: Array
     stop_dwell: Array = 0.0
+    arrival_std: Array = np.inf
+    arrival_search: Array = 1.0
 
 
 def guidance_params(reference, *, hull_radius: float, rate_hz: float = 50.0, lookahead: float = 0.1,
@@ -138,21 +151,22 @@ def guidance_params(reference, *, hull_radius: float, rate_hz: float = 50.0, loo
                     stop_attitude_tol_deg: float = 2.0, attitude_lead: float = 0.18,
                     speed_lead: float = 0.5, reject_distance: float = 0.15, los_filter: float = 0.0,
                     slowdown_filter: float = 1.0, cross_track_damping: float = 0.0,
-                    rate_feedforward: float = 0.0, stop_dwell: float = 0.0) -> GuidanceParams:
+                    rate_feedforward: float = 0.0, stop_dwell: float = 0.0, arrival_std: float = 0.02,
+                    arrival_search: float = 1.0) -> GuidanceParams:
     """:class:`GuidanceParams` with the documented defaults; every value checked (ValueError names it)."""
     reverse_lookahead = lookahead if reverse_lookahead is None else reverse_lookahead
     values = dict(hull_radius=hull_radius, rate_hz=rate_hz, lookahead=lookahead, reverse_lookahead=reverse_lookahead,
                   integral_limit=integral_limit,
                   align_angle_deg=align_angle_deg, creep_speed=creep_speed, hold_gain=hold_gain,
                   stop_tolerance=stop_tolerance, stop_speed=stop_speed, stop_attitude_tol_deg=stop_attitude_tol_deg,
-                  reject_distance=reject_distance)
+                  reject_distance=reject_distance, arrival_std=arrival_std)
     for key, value in values.items():
         if not (np.isfinite(value) and value > 0):
             raise ValueError(f"guidance: {key} = {value}: must be a finite number > 0")
     for key, value in (("integral_gain", integral_gain), ("attitude_lead", attitude_lead), ("speed_lead", speed_lead),
                        ("los_filter", los_filter), ("slowdown_filter", slowdown_filter),
                        ("cross_track_damping", cross_track_damping), ("rate_feedforward", rate_feedforward),
-                       ("stop_dwell", stop_dwell)):
+                       ("stop_dwell", stop_dwell), ("arrival_search", arrival_search)):
         if not (np.isfinite(value) and value >= 0):
             raise ValueError(f"guidance: {key} = {value}: must be a finite number ≥ 0")
     if not 0.0 <= min_speed_factor <= 1.0:
@@ -167,7 +181,8 @@ def guidance_params(reference, *, hull_radius: float, rate_hz: float = 50.0, loo
                           attitude_lead=f(attitude_lead), speed_lead=f(speed_lead),
                           reject_distance=f(reject_distance), los_filter=f(los_filter),
                           slowdown_filter=f(slowdown_filter), cross_track_damping=f(cross_track_damping),
-                          rate_feedforward=f(rate_feedforward), dt=f(1.0 / rate_hz), stop_dwell=f(stop_dwell))
+                          rate_feedforward=f(rate_feedforward), dt=f(1.0 / rate_hz), stop_dwell=f(stop_dwell),
+                          arrival_std=f(arrival_std), arrival_search=f(arrival_search))
 
 
 @pytree_dataclass
@@ -230,8 +245,11 @@ def _lerp(a, b, t):
     return a + t * (b - a)
 
 
-def guidance_step(params: GuidanceParams, state: GuidanceState, position, attitude, velocity, window: int):
-    """One guidance update (module docstring). Returns (state, outputs dict)."""
+def guidance_step(params: GuidanceParams, state: GuidanceState, position, attitude, velocity, window: int,
+                  position_std_max=np.inf):
+    """One guidance update (module docstring). ``position_std_max`` (m): the estimate's largest
+    position 1σ, for the confirmed arrival (∞: never confirmed; a block without
+    ``confirm_arrival`` passes 0). Returns (state, outputs dict)."""
     ref = jax.tree_util.tree_map(jnp.asarray, params.reference)
     rows = ref.s.shape[0]
     n_last = ref.n - 1
@@ -329,13 +347,20 @@ def guidance_step(params: GuidanceParams, state: GuidanceState, position, attitu
     at_stop = jb == stop_lim
     d_stop = ref.s[stop_lim] - s_r - along
     final = stop_lim >= n_last
+    # the last stop only once the estimate is sure of it (module docstring, item 4): creep on past
+    # it until then, at most arrival_search metres of estimated travel
+    std_max = jnp.where(jnp.isnan(position_std_max), jnp.inf, position_std_max)
+    confirmed = std_max <= params.arrival_std
+    past = -d_stop
+    searching = final & at_stop & valid & ~confirmed & (past < params.arrival_search)
+    exhausted = final & at_stop & valid & ~confirmed & ~searching
     arrived = at_stop & (jnp.abs(d_stop) < params.stop_tolerance) & (jnp.abs(u) < params.stop_speed)
-    arrived = arrived & valid
+    arrived = arrived & valid & (confirmed | ~final)
     # once arrived, hold the stop point for stop_dwell before turning (latched until released)
     holding = (state.turning <= 0) & (arrived | (state.dwell > 0))
     dwell = jnp.where(holding, state.dwell + params.dt, 0.0)
     turning = (state.turning > 0) | (holding & (dwell >= params.stop_dwell))
-    done = (state.done > 0) | (turning & final)
+    done = (state.done > 0) | (turning & final) | exhausted
     # heading after the stop: the next sample's when it is a duplicate of the stop point (a corner
     # turned in place, the reversal at the target), else the stop's own (e.g. a fillet's start)
     nxt = jnp.minimum(stop_lim + 1, rows - 1)
@@ -354,6 +379,7 @@ def guidance_step(params: GuidanceParams, state: GuidanceState, position, attitu
     hold = params.hold_gain * d_stop
     v = jnp.where(d_stop > 0, jnp.maximum(v, jnp.minimum(params.creep_speed, hold)),
                   jnp.maximum(hold, -params.creep_speed))
+    v = jnp.where(searching, params.creep_speed, v)
     v = jnp.where(turning | done | ~valid, 0.0, v)
     surge = sign * v
 
@@ -405,6 +431,8 @@ def guidance_step(params: GuidanceParams, state: GuidanceState, position, attitu
         "turning": jnp.where(turning & ~release, 1.0, 0.0),
         "heading_error": alpha,
         "rate_feedforward": omega_ff,
+        "searching": jnp.where(searching & ~done, 1.0, 0.0),
+        "arrival_confirmed": jnp.where(confirmed, 1.0, 0.0),
     }
     return new_state, outputs
 
@@ -431,14 +459,22 @@ class GuidanceBlock(Block):
     ``reference_position`` (3), ``reference_tangent`` (3), ``cross_track`` (3, NED m),
     ``speed_limit`` (m/s, the commanded speed magnitude), ``phase`` (0 out, 1 return, 2 done),
     ``done`` (0/1), ``turning`` (0/1, turning in place at a stop), ``heading_error`` (rad, body x to
-    the desired direction). ``window``: samples searched per update (must cover the distance
-    travelled in one period at the reference spacing; 64 = 0.64 m at 1 cm).
+    the desired direction), ``searching`` (0/1, creeping on to confirm the arrival),
+    ``arrival_confirmed`` (0/1, the estimate's largest position σ within ``arrival_std``).
+    ``window``: samples searched per update (must cover the distance travelled in one period at
+    the reference spacing; 64 = 0.64 m at 1 cm). ``confirm_arrival``: read ``position_std_max``
+    and confirm the last stop with it (module docstring, item 4); without it every arrival is
+    taken as confirmed.
     """
 
     rate_hz: float | None = 50.0
     window: int = 64
-    inputs: ClassVar[tuple[str, ...]] = ("position", "attitude", "velocity")
+    confirm_arrival: bool = False
     output_labels: dict = field(default_factory=lambda: dict(OUTPUT_LABELS), compare=False, hash=False)
+
+    @property
+    def inputs(self) -> tuple[str, ...]:
+        return ("position", "attitude", "velocity") + (("position_std_max",) if self.confirm_arrival else ())
 
     def init(self, params: GuidanceParams, key):
         return GuidanceState(k=jnp.asarray(0, jnp.int32), frac=jnp.asarray(0.0), released=jnp.asarray(-1, jnp.int32),
@@ -447,4 +483,5 @@ class GuidanceBlock(Block):
 
     def step(self, params: GuidanceParams, state: GuidanceState, inputs, t):
         x = {k: jnp.broadcast_to(jnp.asarray(v, dtype=float), _SHAPES[k]) for k, v in inputs.items()}
-        return guidance_step(params, state, x["position"], x["attitude"], x["velocity"], self.window)
+        std_max = x["position_std_max"] if self.confirm_arrival else 0.0
+        return guidance_step(params, state, x["position"], x["attitude"], x["velocity"], self.window, std_max)

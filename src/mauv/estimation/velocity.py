@@ -66,7 +66,8 @@ misses (d) and the bias b absorbing the persistent offset; ``velocity_std`` grow
 Depth makes the heave component (through R(q̂)) partly observable.
 
 Outputs: ``velocity`` (3, body, surge first), ``velocity_std`` (3), ``position`` (3, NED),
-``position_std`` (3), ``accel_bias`` (3), ``disturbance`` (3, d), and for velocity-aided attitude
+``position_std`` (3), ``position_std_max`` (m, √λ_max of the position covariance: the largest 1σ
+in any direction), ``accel_bias`` (3), ``disturbance`` (3, d), and for velocity-aided attitude
 estimation ``kinematic_accel`` = a_m(ν̂₁) + ω̂×ν̂₁ (3, body, m/s², the *model* part only, so a tilt
 error in the accelerometer cannot feed back through it) with ``kinematic_accel_std`` (3);
 ``landmarks_accepted``, ``landmarks_rejected``, ``landmark_nis`` (the gate of ``along_fix``) and
@@ -566,6 +567,9 @@ class VelocityEstimator(Block):
             "velocity_std": std[_V],
             "position": x[_P],
             "position_std": std[_P],
+            # the largest 1σ over all directions, √λ_max of the position covariance (an upper bound
+            # on the σ along any axis, e.g. along a pipe whose axis is not a NED axis)
+            "position_std_max": jnp.sqrt(jnp.maximum(jnp.linalg.eigvalsh(cov[_P, _P])[-1], 0.0)),
             "accel_bias": x[_B],
             "disturbance": x[_D],
             "kinematic_accel": a_k,

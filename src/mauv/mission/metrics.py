@@ -69,7 +69,10 @@ Definitions (all on the TRUE state ``plant.*`` against what the guidance asked f
   (``guidance.phase`` ≥ 1) and, when ``target_position`` is given, the true position came within
   ``arrival_tolerance_m`` of it; ``returned`` — phase 2 reached and, when ``home_position`` is
   given, the final true position is within the tolerance of it; ``done`` — ``guidance.done`` = 1
-  at the end of the log; ``success`` — all three.
+  at the end of the log; ``success`` — all three. With a guidance that confirms its arrival
+  (``guidance.searching`` logged, :mod:`mauv.control.guidance` item 4): ``arrival_search_time_s``
+  the time spent creeping on past the end point until the estimate was sure of it, and
+  ``arrival_confirmed`` whether it was at the end (False: the search ran out).
 """
 
 from __future__ import annotations
@@ -376,6 +379,10 @@ def mission_metrics(
     m["reached_target"] = reached
     m["returned"] = returned
     m["done"] = bool(done_flag[-1])
+    if "guidance.searching" in signals:  # a guidance that confirms its arrival (mauv.control.guidance item 4)
+        searching = np.asarray(signals["guidance.searching"], float) > 0.5
+        m["arrival_search_time_s"] = float(np.sum(np.diff(t)[searching[:-1]]))
+        m["arrival_confirmed"] = bool(np.asarray(signals["guidance.arrival_confirmed"], float)[-1] > 0.5)
     m["success"] = bool(reached and returned and m["done"])
     return m
 

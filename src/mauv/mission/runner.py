@@ -263,7 +263,10 @@ def prepare_mission(
     plant = WorldPlantBlock("plant", rate_hz=sitl.PLANT_RATE_HZ)
     plant_params = world_plant_params(vp, network, spec, material=material, flow=flow,
                                       dt=1.0 / sitl.PLANT_RATE_HZ, start_position=p0, start_attitude=q0)
-    guidance = GuidanceBlock("guidance", rate_hz=GUIDANCE_RATE_HZ)
+    # with the structured-light fix the along-pipe position is dead reckoned between landmarks: the
+    # mission's end is declared only once the estimate is sure of it (the home end's landmark),
+    # mauv.control.guidance item 4
+    guidance = GuidanceBlock("guidance", rate_hz=GUIDANCE_RATE_HZ, confirm_arrival=localisation == "perception")
     gparams = guidance_params(reference, hull_radius=0.5 * diameter, rate_hz=GUIDANCE_RATE_HZ,
                               **{**GUIDANCE_TUNING, **(guidance_options or {})})
     system, params = sitl.sitl_system(vp, sensors, ctrl, controller, plant=plant, plant_params=plant_params,
