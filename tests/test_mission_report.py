@@ -332,3 +332,22 @@ def test_report_renders_in_headless_chromium_without_errors(tiny, mission, route
     tag = status.group(0)
     assert 'data-errors="0"' in tag, tag
     assert 'data-plots="7"' in tag and 'data-rendered="7"' in tag, tag
+
+
+def test_contact_spans_are_plotlys_vrects_set_at_once():
+    """The contact shading equals plotly's own ``add_vrect`` (the oracle) shape for shape — same
+    axes, x span, full row height — and is built in one assignment: 400 contacts × 3 rows would
+    otherwise re-validate the growing shape list 1200 times."""
+    from mauv.io.mission_report import _contact_spans, _stack
+
+    events = [dict(t_start_s=float(i), t_end_s=i + 0.25) for i in range(4)] + [dict(t_start_s=9.0, t_end_s=9.0)]
+    ours, ref = _stack(["a", "b", "c"], ["", "", ""]), _stack(["a", "b", "c"], ["", "", ""])
+    _contact_spans(ours, events, 3)
+    for e in events:
+        for r in (1, 2, 3):
+            ref.add_vrect(x0=e["t_start_s"], x1=max(e["t_end_s"], e["t_start_s"] + 1e-3), fillcolor="#e74c3c",
+                          opacity=0.2, line_width=0, row=r, col=1)
+    assert len(ours.layout.shapes) == len(ref.layout.shapes) == 15
+    for a, b in zip(ours.layout.shapes, ref.layout.shapes):
+        assert (a.xref, a.yref, a.fillcolor, a.opacity, a.line.width) == (b.xref, b.yref, b.fillcolor, b.opacity, b.line.width)
+        assert (a.x0, a.x1, a.y0, a.y1) == pytest.approx((b.x0, b.x1, b.y0, b.y1))

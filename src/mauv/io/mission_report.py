@@ -282,10 +282,15 @@ def network_figure(network, *, signals: Mapping[str, Any] | None = None, events:
 
 
 def _contact_spans(fig: go.Figure, events: Sequence[dict], rows: int) -> None:
-    for e in events:
-        for r in range(1, rows + 1):
-            fig.add_vrect(x0=e["t_start_s"], x1=max(e["t_end_s"], e["t_start_s"] + 1e-3), fillcolor="#e74c3c",
-                          opacity=0.2, line_width=0, row=r, col=1)
+    """Shade every contact's time span over the full height of rows 1 … ``rows`` (column 1). The
+    shapes are built as one list and set once: ``add_vrect`` re-validates every shape already on
+    the figure, quadratic in their number (a mission with 400 contacts spent 20 min in it)."""
+    axes = [(fig.get_subplot(r, 1).xaxis.plotly_name, fig.get_subplot(r, 1).yaxis.plotly_name) for r in range(1, rows + 1)]
+    spans = [dict(type="rect", xref=xa.replace("axis", ""), yref=ya.replace("axis", "") + " domain",
+                  x0=e["t_start_s"], x1=max(e["t_end_s"], e["t_start_s"] + 1e-3), y0=0.0, y1=1.0,
+                  fillcolor="#e74c3c", opacity=0.2, line=dict(width=0))
+             for e in events for xa, ya in axes]
+    fig.update_layout(shapes=list(fig.layout.shapes) + spans)
 
 
 def _stack(titles: Sequence[str], y_titles: Sequence[str], height_per_row: int = 230) -> go.Figure:
