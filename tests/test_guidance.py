@@ -598,3 +598,13 @@ def test_closed_loop_a_dead_reckoning_lead_is_flown_out_at_the_end(confirm):
         assert result.signals["guidance.searching"].max() == 1.0
     else:
         assert x_end == pytest.approx(1.7, abs=0.012)
+
+
+def test_only_a_confirming_block_reports_its_search(step_fn, confirming_step):
+    ref = _straight_to_an_end()
+    params = _params(ref)
+    _, plain = step_fn(params, BLOCK.init(params, None), np.array([0.5, 0, 0]), _heading_q(EX), jnp.zeros(3))
+    _, conf = confirming_step(params, CONFIRMING.init(params, None), np.array([0.5, 0, 0]), _heading_q(EX), jnp.zeros(3), 0.01)
+    assert "searching" not in plain and "arrival_confirmed" not in plain
+    assert set(conf) - set(plain) == {"searching", "arrival_confirmed"}
+    assert "position_std_max" in CONFIRMING.inputs and "position_std_max" not in BLOCK.inputs

@@ -459,8 +459,9 @@ class GuidanceBlock(Block):
     ``reference_position`` (3), ``reference_tangent`` (3), ``cross_track`` (3, NED m),
     ``speed_limit`` (m/s, the commanded speed magnitude), ``phase`` (0 out, 1 return, 2 done),
     ``done`` (0/1), ``turning`` (0/1, turning in place at a stop), ``heading_error`` (rad, body x to
-    the desired direction), ``searching`` (0/1, creeping on to confirm the arrival),
-    ``arrival_confirmed`` (0/1, the estimate's largest position σ within ``arrival_std``).
+    the desired direction); with ``confirm_arrival`` also ``searching`` (0/1, creeping on to
+    confirm the arrival) and ``arrival_confirmed`` (0/1, the estimate's largest position σ within
+    ``arrival_std``).
     ``window``: samples searched per update (must cover the distance travelled in one period at
     the reference spacing; 64 = 0.64 m at 1 cm). ``confirm_arrival``: read ``position_std_max``
     and confirm the last stop with it (module docstring, item 4); without it every arrival is
@@ -483,5 +484,8 @@ class GuidanceBlock(Block):
 
     def step(self, params: GuidanceParams, state: GuidanceState, inputs, t):
         x = {k: jnp.broadcast_to(jnp.asarray(v, dtype=float), _SHAPES[k]) for k, v in inputs.items()}
-        std_max = x["position_std_max"] if self.confirm_arrival else 0.0
-        return guidance_step(params, state, x["position"], x["attitude"], x["velocity"], self.window, std_max)
+        if not self.confirm_arrival:  # every arrival confirmed: nothing to report
+            state, out = guidance_step(params, state, x["position"], x["attitude"], x["velocity"], self.window, 0.0)
+            return state, {k: v for k, v in out.items() if k not in ("searching", "arrival_confirmed")}
+        return guidance_step(params, state, x["position"], x["attitude"], x["velocity"], self.window,
+                             x["position_std_max"])
