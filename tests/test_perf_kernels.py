@@ -63,6 +63,29 @@ def test_batched_loop_linalg_has_no_lapack_call():
     assert "lapack" in jax.jit(jax.vmap(jax.numpy.linalg.cholesky)).lower(spd).as_text()
 
 
+def test_symmetric3_max_eigenvalue_matches_lapack():
+    """Smith's closed form against numpy's eigvalsh (LAPACK) on random SPD, indefinite and rank-one
+    matrices, a double and a triple eigenvalue, and a position covariance like the perception
+    mission's (mm across the pipe, metres along a diagonal axis); vmapped it lowers to plain HLO."""
+    rng = np.random.default_rng(3)
+    cases = []
+    for _ in range(200):
+        a = rng.normal(size=(3, 3))
+        cases += [a @ a.T, a + a.T]
+    v = rng.normal(size=3)
+    cases += [np.outer(v, v), np.eye(3) * 2.5, np.diag([1.0, 1.0, 3.0]), np.diag([3.0, 3.0, 1.0]), np.zeros((3, 3))]
+    axis = np.array([1.0, 1.0, 0.0]) / np.sqrt(2.0)
+    cases.append(9.0 * np.outer(axis, axis) + 1e-6 * (np.eye(3) - np.outer(axis, axis)))
+    for m in cases:
+        expected = np.linalg.eigvalsh(m)[-1]
+        got = float(linalg.symmetric3_max_eigenvalue(m))
+        # near a double eigenvalue det(B)/2 → ±1, where arccos keeps only half the digits (≈ √ε)
+        assert got == pytest.approx(expected, rel=1e-7, abs=1e-12 * max(1.0, np.abs(m).max())), m
+    batch = np.stack(cases[:16])
+    text = jax.jit(jax.vmap(linalg.symmetric3_max_eigenvalue)).lower(batch).as_text()
+    assert "lapack" not in text and "custom_call" not in text
+
+
 @pytest.mark.parametrize("k", [2, 3])
 def test_adjugate_is_det_times_inverse(k):
     m = np.random.default_rng(k).normal(size=(50, k, k))

@@ -15,7 +15,9 @@ the small matrices of a filter update (no custom-call overhead; the unrolled for
 - :func:`cholesky`, :func:`cho_solve`: column Cholesky (Golub & Van Loan, *Matrix Computations*,
   4th ed., Alg. 4.2.1) and the two triangular substitutions, as ``lax.fori_loop`` over columns;
 - :func:`inv`: Gauss–Jordan elimination with partial pivoting (ibid. §3.4), for the inverse of a
-  possibly indefinite matrix.
+  possibly indefinite matrix;
+- :func:`symmetric3_max_eigenvalue`: the largest eigenvalue of a symmetric 3×3 matrix in closed
+  form (``jnp.linalg.eigvalsh`` is a LAPACK ``syevd`` call).
 
 Failure behaves like ``jnp.linalg``: a matrix that is not positive-definite gives a Cholesky factor
 with non-finite entries; an exactly singular one a non-finite inverse.
@@ -133,3 +135,24 @@ def inv(a):
 
     augmented = jnp.concatenate([a, jnp.eye(n, dtype=a.dtype)], axis=1)
     return lax.fori_loop(0, n, step, augmented)[:, n:]
+
+
+def symmetric3_max_eigenvalue(a):
+    """Largest eigenvalue of a real symmetric 3×3 matrix ``a`` (only its upper triangle is read).
+
+    O. K. Smith, "Eigenvalues of a symmetric 3 × 3 matrix", Comm. ACM 4(4), 168 (1961): with
+    q = tr(a)/3, p = ‖a − qI‖_F/√6 and B = (a − qI)/p, the eigenvalues are q + 2p cos(φ + 2πk/3),
+    φ = arccos(det(B)/2)/3, the largest for k = 0. det(B)/2 is clipped to [−1, 1] (round-off near
+    a double eigenvalue); a multiple of the identity (p = 0) returns q.
+    """
+    a = jnp.asarray(a)
+    off = a[0, 1] ** 2 + a[0, 2] ** 2 + a[1, 2] ** 2
+    q = (a[0, 0] + a[1, 1] + a[2, 2]) / 3.0
+    d = jnp.stack([a[0, 0] - q, a[1, 1] - q, a[2, 2] - q])
+    p = jnp.sqrt((jnp.sum(d * d) + 2.0 * off) / 6.0)
+    safe = jnp.where(p > 0, p, 1.0)
+    b00, b11, b22 = d / safe
+    b01, b02, b12 = a[0, 1] / safe, a[0, 2] / safe, a[1, 2] / safe
+    det = b00 * (b11 * b22 - b12 * b12) - b01 * (b01 * b22 - b12 * b02) + b02 * (b01 * b12 - b11 * b02)
+    phi = jnp.arccos(jnp.clip(0.5 * det, -1.0, 1.0)) / 3.0
+    return jnp.where(p > 0, q + 2.0 * p * jnp.cos(phi), q)

@@ -86,7 +86,7 @@ import numpy as np
 
 from mauv.core import quaternion as quat
 from mauv.core.block import Block
-from mauv.core.linalg import ldl_pivots, ldl_solve
+from mauv.core.linalg import ldl_pivots, ldl_solve, symmetric3_max_eigenvalue
 from mauv.core.pytree import pytree_dataclass
 from mauv.estimation.attitude import _kalman, covariance_fault, describe_covariance_fault
 from mauv.vehicle.params import VehicleParams
@@ -569,7 +569,7 @@ class VelocityEstimator(Block):
             "position_std": std[_P],
             # the largest 1σ over all directions, √λ_max of the position covariance (an upper bound
             # on the σ along any axis, e.g. along a pipe whose axis is not a NED axis)
-            "position_std_max": jnp.sqrt(jnp.maximum(jnp.linalg.eigvalsh(cov[_P, _P])[-1], 0.0)),
+            "position_std_max": jnp.sqrt(jnp.maximum(symmetric3_max_eigenvalue(cov[_P, _P]), 0.0)),
             "accel_bias": x[_B],
             "disturbance": x[_D],
             "kinematic_accel": a_k,
