@@ -543,6 +543,11 @@ def test_the_last_stop_waits_for_a_sure_estimate(confirming_step, step_fn):
     state, out = step_fn(params, state, np.array([0.7, 0, 0]), q, jnp.array([0.2, 0, 0]))
     state, out = step_fn(params, state, np.array([1.0, 0, 0]), q, rest)
     assert float(out["done"]) == 1.0
+    # nonsense is named
+    for key, value in (("arrival_std", 0.0), ("arrival_std", np.inf), ("arrival_search", -0.1),
+                       ("arrival_search", np.nan)):
+        with pytest.raises(ValueError, match=key):
+            _params(ref, **{key: value})
 
 
 @pytree_dataclass

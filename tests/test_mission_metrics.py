@@ -295,6 +295,23 @@ def test_mission_time_and_success_flags():
     assert m["mission_time_s"] == pytest.approx(t[-1])
 
 
+def test_arrival_search_time_and_confirmation():
+    """A guidance that confirms its arrival logs ``searching``: its time is the sum of the record
+    intervals flagged (130 records × 20 ms = 2.6 s), the confirmation the last record's flag; a log
+    without those signals gets neither key."""
+    n = 500
+    t, sig = base_log(n)
+    assert "arrival_search_time_s" not in metrics(t, sig) and "arrival_confirmed" not in metrics(t, sig)
+    searching, confirmed = np.zeros(n), np.zeros(n)
+    searching[300:430] = 1
+    confirmed[430:] = 1
+    m = metrics(t, dict(sig, **{"guidance.searching": searching, "guidance.arrival_confirmed": confirmed}))
+    assert m["arrival_search_time_s"] == pytest.approx(130 * DT) and m["arrival_confirmed"] is True
+    confirmed[-1] = 0
+    m = metrics(t, dict(sig, **{"guidance.searching": searching, "guidance.arrival_confirmed": confirmed}))
+    assert m["arrival_confirmed"] is False
+
+
 def test_contacts_and_clearance():
     n = 500
     t, sig = base_log(n)

@@ -76,13 +76,15 @@ def test_symmetric3_max_eigenvalue_matches_lapack():
     cases += [np.outer(v, v), np.eye(3) * 2.5, np.diag([1.0, 1.0, 3.0]), np.diag([3.0, 3.0, 1.0]), np.zeros((3, 3))]
     axis = np.array([1.0, 1.0, 0.0]) / np.sqrt(2.0)
     cases.append(9.0 * np.outer(axis, axis) + 1e-6 * (np.eye(3) - np.outer(axis, axis)))
-    for m in cases:
-        expected = np.linalg.eigvalsh(m)[-1]
-        got = float(linalg.symmetric3_max_eigenvalue(m))
-        # near a double eigenvalue det(B)/2 → ±1, where arccos keeps only half the digits (≈ √ε)
-        assert got == pytest.approx(expected, rel=1e-7, abs=1e-12 * max(1.0, np.abs(m).max())), m
-    batch = np.stack(cases[:16])
-    text = jax.jit(jax.vmap(linalg.symmetric3_max_eigenvalue)).lower(batch).as_text()
+    batch = np.stack(cases)
+    batched = jax.jit(jax.vmap(linalg.symmetric3_max_eigenvalue))
+    got = np.asarray(batched(batch))
+    expected = np.linalg.eigvalsh(batch)[:, -1]
+    scale = np.maximum(1.0, np.abs(batch).max(axis=(1, 2)))
+    # near a double eigenvalue det(B)/2 → ±1, where arccos keeps only half the digits (≈ √ε)
+    np.testing.assert_array_less(np.abs(got - expected), 1e-7 * np.abs(expected) + 1e-12 * scale)
+    assert float(linalg.symmetric3_max_eigenvalue(batch[-1])) == pytest.approx(9.0, rel=1e-9)  # unbatched
+    text = batched.lower(batch).as_text()
     assert "lapack" not in text and "custom_call" not in text
 
 

@@ -139,7 +139,7 @@ class GuidanceParams:
     rate_feedforward: Array
     dt: Array
     stop_dwell: Array = 0.0
-    arrival_std: Array = np.inf
+    arrival_std: Array = 0.02
     arrival_search: Array = 1.0
 
 
