@@ -96,6 +96,28 @@ def test_adjugate_is_det_times_inverse(k):
     np.testing.assert_allclose(adj @ m, det[:, None, None] * np.eye(k), atol=1e-12)
 
 
+@pytest.mark.parametrize("k, s", [(2, 4), (3, 5), (3, 9)])
+def test_slab_vertices_are_the_polytopes_vertices(k, s):
+    """The mixer's vertex enumeration against scipy's half-space intersection (Qhull): the same
+    vertex set of {lower ≤ M z ≤ upper} for random bounded polytopes around the origin."""
+    from scipy.spatial import HalfspaceIntersection
+
+    rng = np.random.default_rng(10 * k + s)
+    for _ in range(20):
+        m = rng.normal(size=(s, k))
+        m[:k] += 3.0 * np.eye(k)  # k well-conditioned slabs keep the polytope bounded
+        lower, upper = -rng.uniform(0.2, 2.0, s), rng.uniform(0.2, 2.0, s)
+        z, inside = (np.asarray(x) for x in mixer._slab_vertices(m, lower, upper, 1e-9))
+        ours = z[inside]
+        halfspaces = np.r_[np.c_[m, -upper], np.c_[-m, lower]]  # A z + b ≤ 0
+        truth = HalfspaceIntersection(halfspaces, np.zeros(k)).intersections
+        # every true vertex is found, and every vertex found is a true one (duplicates allowed:
+        # a degenerate vertex lies on more than k slabs)
+        d = np.linalg.norm(ours[:, None, :] - truth[None], axis=-1)
+        assert np.all(d.min(axis=0) < 1e-9) and np.all(d.min(axis=1) < 1e-9)
+    assert z.shape == (len(list(itertools.combinations(range(s), k))) * 2**k, k)
+
+
 def test_pinv_table_equals_pinv_of_each_pattern(r1_params):
     tp = jax.tree_util.tree_map(np.asarray, r1_params.thrusters)
     pinv = mixer._pinv_by_pattern(tp)

@@ -88,19 +88,29 @@ def thrust_limits(tp: ThrusterParams, battery_voltage, v_a) -> tuple[Array, Arra
     return jnp.minimum(t_min, 0.0), jnp.maximum(t_max, 0.0)
 
 
-def _vertices(g, h, k: int, tol):
-    """Vertices of the polytope {z ∈ ℝᵏ: G z ≤ h} (k = 2 or 3): solutions of every k rows taken as
-    equalities that satisfy all rows within ``tol``. Returns (points (c, k), inside (c,))."""
-    combos = np.array(list(itertools.combinations(range(g.shape[0]), k)), dtype=np.int32)
-    g_s, h_s = g[combos], h[combos]
-    det, adj = _adjugate(g_s)
-    scale = jnp.prod(jnp.linalg.norm(g_s, axis=-1), axis=-1)
+def _slab_vertices(m, lower, upper, tol):
+    """Vertices of the polytope {z ∈ ℝᵏ: lower ≤ M z ≤ upper} (M (s, k), k = 2 or 3, s ≥ k slabs).
+
+    A vertex is where k slabs, each at its lower or upper bound, meet: M_S z = v. The k × k system
+    of a subset S of slabs is the same for all 2ᵏ choices of bounds, so each subset is solved once
+    by Cramer's rule (z = adj(M_S) v / det M_S: element-wise, fused by XLA, where a batched LU solve
+    would be a LAPACK call per linear programme) and applied to its 2ᵏ right-hand sides; a subset
+    with two parallel rows has none. A vertex counts if it satisfies every slab within ``tol``.
+    Returns (points (c, k), inside (c,)), c = C(s, k)·2ᵏ, subset-major.
+    """
+    k = m.shape[-1]
+    subsets = np.array(list(itertools.combinations(range(m.shape[-2]), k)), dtype=np.int32)
+    upper_side = ((np.arange(2**k)[:, None] >> np.arange(k)) & 1).astype(bool)  # (2ᵏ, k)
+    m_s = m[subsets]
+    det, adj = _adjugate(m_s)
+    scale = jnp.prod(jnp.linalg.norm(m_s, axis=-1), axis=-1)
     regular = jnp.abs(det) > 1e-9 * scale
-    # Cramer's rule z = adj(G_s) h_s / det(G_s) (k ≤ 3; element-wise over the combinations, which
-    # XLA fuses, where a batched LU solve is a LAPACK call per linear programme); z = 0 if singular
-    z = jnp.sum(adj * h_s[:, None, :], axis=-1) / jnp.where(regular, det, 1.0)[:, None]
-    z = jnp.where(regular[:, None], z, 0.0)
-    inside = regular & jnp.all(jnp.sum(z[:, None, :] * g[None], axis=-1) <= h + tol, axis=-1)
+    v = jnp.where(upper_side, upper[subsets][:, None, :], lower[subsets][:, None, :])  # (subsets, 2ᵏ, k)
+    z = jnp.sum(adj[:, None, :, :] * v[:, :, None, :], axis=-1) / jnp.where(regular, det, 1.0)[:, None, None]
+    z = jnp.where(regular[:, None, None], z, 0.0).reshape(-1, k)
+    regular = jnp.repeat(regular, 2**k)
+    slab = jnp.sum(z[:, None, :] * m[None], axis=-1)  # (c, s)
+    inside = regular & jnp.all(slab <= upper + tol, axis=-1) & jnp.all(slab >= lower - tol, axis=-1)
     return z, inside
 
 
@@ -119,12 +129,6 @@ def _adjugate(m):
     raise ValueError(f"_adjugate: only 2×2 and 3×3 matrices, got {m.shape[-2:]}")
 
 
-def _slabs(columns, lower, upper):
-    """Rows (G, h) of lower ≤ Σ_j z_j·columns[j] ≤ upper (one slab per thruster)."""
-    c = jnp.stack(columns, axis=-1)
-    return jnp.concatenate([c, -c]), jnp.concatenate([upper, -lower])
-
-
 def _interval(c, lower, upper):
     """[lo, hi] of x with lower ≤ x·c ≤ upper for every component (c ≈ 0 imposes nothing)."""
     active = jnp.abs(c) > 1e-12 * jnp.max(jnp.abs(c))
@@ -139,23 +143,23 @@ def _priority_allocate(a_pinv, request, t_min, t_max):
     """Steps 1–3 of the module docstring for one allocation A⁺ (n, 4).
 
     Step 1 is the 3-D linear programme max λ over (λ, r, x) and step 2 the 2-D one over (r, x),
-    both solved exactly by vertex enumeration (a handful of small linear solves for n = 4).
+    both solved exactly by vertex enumeration (:func:`_slab_vertices`: 10 + 6 small linear
+    systems for n = 4).
     """
     c_surge, c_roll, c_pitch, c_yaw = (a_pinv[:, i] for i in range(4))
     t_py = c_pitch * request[2] + c_yaw * request[3]
     scale = jnp.maximum(jnp.max(jnp.abs(t_max)), jnp.max(jnp.abs(t_min))) + jnp.max(jnp.abs(t_py))
     tol = jnp.sqrt(jnp.finfo(t_max.dtype).eps) * scale
 
-    g, h = _slabs((t_py, c_roll, c_surge), t_min, t_max)
-    g = jnp.concatenate([g, jnp.array([[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]], dtype=g.dtype)])
-    h = jnp.concatenate([h, jnp.array([1.0, 0.0], dtype=h.dtype)])
-    z, inside = _vertices(g, h, 3, tol)
+    # slabs t_min ≤ λ·T_py + r·c_K + x·c_X ≤ t_max (one per thruster) and 0 ≤ λ ≤ 1
+    m = jnp.concatenate([jnp.stack((t_py, c_roll, c_surge), -1), jnp.array([[1.0, 0.0, 0.0]], dtype=t_py.dtype)])
+    z, inside = _slab_vertices(m, jnp.concatenate([t_min, jnp.zeros(1, t_min.dtype)]),
+                               jnp.concatenate([t_max, jnp.ones(1, t_max.dtype)]), tol)
     best = jnp.argmax(jnp.where(inside, z[:, 0], -jnp.inf))
     lam = jnp.where(jnp.any(inside), jnp.clip(z[best, 0], 0.0, 1.0), 0.0)
     fallback_roll = jnp.where(jnp.any(inside), z[best, 1], 0.0)
 
-    g2, h2 = _slabs((c_roll, c_surge), t_min - lam * t_py, t_max - lam * t_py)
-    z2, inside2 = _vertices(g2, h2, 2, tol)
+    z2, inside2 = _slab_vertices(jnp.stack((c_roll, c_surge), -1), t_min - lam * t_py, t_max - lam * t_py, tol)
     r_min = jnp.min(jnp.where(inside2, z2[:, 0], jnp.inf))
     r_max = jnp.max(jnp.where(inside2, z2[:, 0], -jnp.inf))
     roll = jnp.where(jnp.any(inside2), jnp.clip(request[1], r_min, r_max), fallback_roll)
