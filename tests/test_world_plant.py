@@ -196,3 +196,42 @@ def test_a_start_pose_through_the_wall_is_a_clear_fault(setup):
     with pytest.raises(SimulationDiverged, match="passing through the wall"):
         run(setup, position=(1.0, 0.075, AXIS_Z))
 
+
+
+def test_branch_free_plant_matches_the_exact_query_and_batches_bit_identically(setup):
+    """The batch mode of the plant (fresh query every tick, contact forces always on) against the
+    plant that queries the geometry in every RK4 stage, through a wall strike; and the same
+    member in a vmapped batch of two (strike / coast) equals its single run."""
+    from mauv.sim.runner import simulate_batch
+
+    design, vp, net, _ = setup
+    wpp = world_plant_params(vp, net, design)
+    q = np.roll(Rotation.from_euler("ZYX", [np.radians(8.0), 0.0, 0.0]).as_quat(), 1)
+    x0 = world_state(rest_state(vp, position=np.array([1.0, 0.0, AXIS_Z]), attitude=q), wpp)
+    wiring = {"plant.throttle": "inputs.throttle", "plant.wrench": "inputs.wrench"}
+
+    def system(**kw):
+        return System([Inputs("inputs"), WorldPlantBlock("plant", **kw)], wiring, 1e-3)
+
+    def inputs(throttle):
+        return {"throttle": np.full(4, throttle), "wrench": np.zeros(6)}
+
+    runs = {}
+    for name, kw in (("exact", dict(exact_query=True)), ("branch_free", dict(branch_free=True)), ("cached", {})):
+        runs[name] = simulate(system(**kw), {"inputs": inputs(0.25), "plant": wpp}, DURATION, jax.random.key(0),
+                              log_every=1, initial_states={"plant": x0}).signals
+    assert runs["exact"]["plant.penetration"].max() > 1e-4  # it does strike the wall (0.4 mm)
+    # the linearised stages (both modes) against the exact query: 3.5 µm after the strike
+    np.testing.assert_allclose(runs["branch_free"]["plant.position"], runs["exact"]["plant.position"], atol=1e-5)
+    np.testing.assert_allclose(runs["branch_free"]["plant.penetration"], runs["exact"]["plant.penetration"], atol=2e-6)
+    # and the cached plant of a single run does the same (it refreshes every tick near the wall)
+    np.testing.assert_allclose(runs["branch_free"]["plant.position"], runs["cached"]["plant.position"], atol=1e-12)
+
+    both = {"inputs": {"throttle": np.stack([np.full(4, 0.25), np.zeros(4)]), "wrench": np.zeros((2, 6))},
+            "plant": jax.tree_util.tree_map(lambda a: np.stack([np.asarray(a)] * 2), wpp)}
+    batch = simulate_batch(system(branch_free=True), both, DURATION, jax.random.split(jax.random.key(0), 2),
+                           log_every=1, initial_states={"plant": jax.tree_util.tree_map(lambda a: np.stack([np.asarray(a)] * 2), x0)})
+    # equal to rounding: the vmapped program is compiled (vectorised) differently
+    for key in ("plant.position", "plant.penetration", "plant.contact_count"):
+        np.testing.assert_allclose(batch.signals[key][0], runs["branch_free"][key], rtol=0, atol=1e-12, err_msg=key)
+    assert batch.signals["plant.contact_count"][1].max() == 0

@@ -357,6 +357,16 @@ def perturbed_plant_params(mission: Mission, n: int, spread: float, seed: int):
     return replace(base, vehicle=plants, world=world), factors
 
 
+def _branch_free(system):
+    """``system`` with its world plant in branch-free mode (:func:`mauv.world.plant.world_plant_step`):
+    under ``vmap`` the plant's per-vehicle branches would run both sides."""
+    from mauv.sim.system import System
+    from mauv.world.plant import WorldPlantBlock
+
+    blocks = [dataclasses.replace(b, branch_free=True) if isinstance(b, WorldPlantBlock) else b for b in system.blocks]
+    return System(blocks, system.connections, system.base_dt)
+
+
 def run_mission_batch(mission: Mission, n: int, *, seed: int = 0, spread: float = 0.1,
                       progress: Callable[[float], None] | None = None) -> dict:
     """Fly ``n`` missions in one vmapped run (module docstring); returns per-run metrics + summary."""
@@ -370,8 +380,8 @@ def run_mission_batch(mission: Mission, n: int, *, seed: int = 0, spread: float 
     shared = [b.name for b in mission.system.blocks if b.name != "plant"]
     keys = jax.random.split(jax.random.PRNGKey(seed), n)
     start = _time.perf_counter()
-    result = simulate_batch(mission.system, params, mission.duration_s, keys, log_every=_log_every(mission),
-                            shared=shared, progress=progress)
+    result = simulate_batch(_branch_free(mission.system), params, mission.duration_s, keys,
+                            log_every=_log_every(mission), shared=shared, progress=progress)
     wall = _time.perf_counter() - start
     runs = []
     failed = np.asarray(result.status.failed)

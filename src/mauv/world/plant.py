@@ -332,6 +332,7 @@ def world_plant_step(
     query: Callable,
     exact_query: bool = False,
     refresh_distance: float = 2e-3,
+    branch_free: bool = False,
 ):
     """One RK4 step of the plant with the world wrench in every stage; returns (state, outputs).
 
@@ -343,6 +344,11 @@ def world_plant_step(
     Contact forces are evaluated (``lax.cond``) only in ticks where a freshly queried sphere is
     within reach; elsewhere they are exactly zero. Under ``vmap`` the conditions become selects
     and every branch runs. ``exact_query=True`` queries the whole geometry in every RK4 stage.
+
+    ``branch_free=True`` (for vmapped batches) takes the query fresh on every tick and always
+    integrates with the contact forces: what the selects of a batch compute anyway, without the
+    second RK4 of the contact-free branch. The result is that of the cached step up to the
+    cache's linearisation (the contact forces are exactly zero away from the wall).
     """
     import jax
 
@@ -359,7 +365,7 @@ def world_plant_step(
     moved = jnp.sqrt(jnp.sum((p0 - cache.points) ** 2, -1))
     lower = cache.walls.clearance[1:] - moved[1:] - wp.sphere_radii
     need = (jnp.max(moved) > refresh_distance) | (jnp.min(lower) < reach)
-    if exact_query:
+    if exact_query or branch_free:
         cache = fresh()
     else:
         cache = jax.lax.cond(need, fresh, lambda: cache)
@@ -385,7 +391,7 @@ def world_plant_step(
 
         return rk4_step(derivative, x0, dt)
 
-    if exact_query:
+    if exact_query or branch_free:
         new, (outputs, hinfo, cinfo, w_world) = integrate(True)
     else:
         new, (outputs, hinfo, cinfo, w_world) = jax.lax.cond(near, lambda: integrate(True), lambda: integrate(False))
@@ -434,12 +440,16 @@ class WorldPlantBlock(PlantBlock):
     ``query``: the wall query ``query(geometry, points) -> WallQuery`` (default
     :func:`mauv.world.geometry.query`); ``exact_query``: query in every RK4 stage instead of once per
     tick (module docstring); ``refresh_distance`` (m): how far a hull point may move before the
-    cached wall query is taken again (:func:`world_plant_step`). State: :class:`WorldPlantState`.
+    cached wall query is taken again (:func:`world_plant_step`); ``branch_free``: no per-vehicle
+    branches, for a vmapped batch, where a branch becomes a select that runs both sides
+    (:func:`world_plant_step`; :func:`mauv.mission.runner.run_mission_batch` sets it). State:
+    :class:`WorldPlantState`.
     """
 
     query: Callable | None = field(default=None, compare=True)
     exact_query: bool = False
     refresh_distance: float = 2e-3
+    branch_free: bool = False
     output_labels: dict = field(default_factory=lambda: dict(WORLD_OUTPUT_LABELS), compare=False, hash=False)
 
     def init(self, params: WorldPlantParams, key):
@@ -453,7 +463,7 @@ class WorldPlantBlock(PlantBlock):
             query = self.query
         return world_plant_step(
             params, state, inputs["throttle"], inputs["wrench"], t, 1.0 / self.rate_hz, query,
-            self.exact_query, self.refresh_distance,
+            self.exact_query, self.refresh_distance, self.branch_free,
         )
 
     def health(self, params: WorldPlantParams, state: WorldPlantState):
