@@ -4,8 +4,9 @@ See ``docs/architecture.md`` for the rooms and the data flow, ``docs/model.md`` 
 term and its source.
 """
 
-from mauv.core.config import enable_x64
+from mauv.core.config import enable_x64, use_cpu_cores
 
 enable_x64()
+use_cpu_cores()
 
 __version__ = "0.1.0"

@@ -50,6 +50,7 @@ import jax.extend
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from mauv.sim.system import System, WiringError
 
@@ -302,7 +303,10 @@ def _simulate(system, params, duration_s, key, log_every, initial_states, shared
     run = _compiled(system, n_records, log_every, shared)
     _progress_hook[0] = progress
     try:
-        final_states, signals, fail = run(params, key, initial_states)
+        if shared is None:
+            final_states, signals, fail = run(params, key, initial_states)
+        else:
+            final_states, signals, fail = _run_split(run, params, key, initial_states, shared)
         failed, tick, block, code = (np.asarray(fail[k]) for k in ("failed", "tick", "block", "code"))
         jax.effects_barrier()
     finally:
@@ -311,6 +315,28 @@ def _simulate(system, params, duration_s, key, log_every, initial_states, shared
     time = ((np.arange(n_records) + 1) * log_every - 1) * system.base_dt
     signals = {name: np.asarray(v) for name, v in signals.items()}
     return SimResult(time, signals, final_states, status, system, log_every)
+
+
+def _run_split(run, params, keys, initial_states, shared):
+    """``run`` on a batch split over the default backend's devices (one per CPU core,
+    :func:`mauv.core.config.use_cpu_cores`; with one device, as it is). The members are independent,
+    so each device runs its share without talking to the others. A batch that does not divide is
+    padded with copies of member 0, which are dropped from the results."""
+    devices = jax.devices()
+    b = len(keys)
+    if len(devices) == 1:
+        return run(params, keys, initial_states)
+    pad = -b % len(devices)
+    grow = (lambda a: jnp.concatenate([a, jnp.repeat(a[:1], pad, axis=0)])) if pad else (lambda a: a)
+    mesh = Mesh(np.array(devices), ("batch",))
+    split, whole = NamedSharding(mesh, PartitionSpec("batch")), NamedSharding(mesh, PartitionSpec())
+
+    def place(tree, sharding):
+        return jax.tree.map(lambda a: jax.device_put(grow(jnp.asarray(a)) if sharding is split else a, sharding), tree)
+
+    params = {n: place(p, whole if n in shared else split) for n, p in params.items()}
+    out = run(params, place(keys, split), place(initial_states, split))
+    return jax.tree.map(lambda a: a[:b], out) if pad else out
 
 
 def _by_block(system: System, values: Mapping[str, Any], what: str, require_all: bool) -> dict[str, Any]:
