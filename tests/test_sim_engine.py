@@ -339,6 +339,25 @@ def test_batch_equals_loop_of_single_runs():
     assert not batch.status.failed.any() and batch.valid.all()
 
 
+@pytest.mark.parametrize("override", [None, "1"])
+def test_importing_mauv_gives_jax_one_cpu_device_per_core(override):
+    """simulate_batch splits a batch over these devices (docs/architecture.md); MAUV_CPU_DEVICES
+    overrides the count, and a count the caller gave XLA is left alone."""
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k not in ("MAUV_CPU_DEVICES", "XLA_FLAGS")}
+    if override:
+        env["MAUV_CPU_DEVICES"] = override
+    code = "import mauv, jax; print(len(jax.devices('cpu')))"
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    assert int(out.stdout.split()[-1]) == (int(override) if override else len(os.sched_getaffinity(0)))
+    env["XLA_FLAGS"] = "--xla_force_host_platform_device_count=3"
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    assert int(out.stdout.split()[-1]) == 3
+
+
 def test_new_parameter_values_do_not_recompile():
     system = System([Traced("tr")], {}, DT)
     first = simulate(system, {"tr": {"gain": 1.0}}, 0.01, KEY)
