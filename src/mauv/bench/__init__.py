@@ -19,6 +19,7 @@ def machine_info() -> dict:
     return {
         "device": f"{device.platform}:{getattr(device, 'device_kind', '')}",
         "cpu_count": os.cpu_count(),
+        "devices": len(jax.devices()),  # a batch is split over them (mauv.sim.runner.simulate_batch)
         "machine": platform.machine(),
         "python": platform.python_version(),
         "jax": jax.__version__,
