@@ -260,7 +260,8 @@ def simulate_batch(
     Every leaf of ``params`` (except those of the blocks named in ``shared``, which all members
     use unbatched) and of ``initial_states`` has a leading batch dimension, and ``keys`` holds ``B``
     keys (shape ``(B, 2)`` raw or ``(B,)`` typed). Signals have shape ``(B, records, …)``. A
-    diverged member does not raise: see ``result.status`` (per member) and ``result.valid``.
+    diverged member does not raise: see ``result.status`` (per member) and ``result.valid``. The
+    members are split over the backend's devices (:func:`_run_split`; on a CPU one device per core).
     """
     unknown = set(shared) - set(system.names)
     if unknown:
