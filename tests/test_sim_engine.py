@@ -356,6 +356,11 @@ def test_importing_mauv_gives_jax_one_cpu_device_per_core(override):
     env["XLA_FLAGS"] = "--xla_force_host_platform_device_count=3"
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
     assert int(out.stdout.split()[-1]) == 3
+    env.pop("XLA_FLAGS")
+    for bad in ("0", "two", "-1"):
+        env["MAUV_CPU_DEVICES"] = bad
+        out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+        assert out.returncode != 0 and f"MAUV_CPU_DEVICES = {bad!r}: allowed a whole number ≥ 1" in out.stderr
 
 
 def test_new_parameter_values_do_not_recompile():

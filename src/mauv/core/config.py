@@ -30,9 +30,13 @@ def use_cpu_cores() -> int:
     if jax.config.jax_num_cpu_devices != -1:  # -1: JAX's default, one device
         return 0
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    n = int(os.environ.get("MAUV_CPU_DEVICES", cores))
+    text = os.environ.get("MAUV_CPU_DEVICES", str(cores))
+    n = int(text) if text.strip().isdigit() else 0
+    if n < 1:
+        raise ValueError(f"environment variable MAUV_CPU_DEVICES = {text!r}: allowed a whole number ≥ 1 "
+                         f"(the CPU devices a batch is split over; this process may use {cores} cores)")
     try:
-        jax.config.update("jax_num_cpu_devices", max(1, n))
+        jax.config.update("jax_num_cpu_devices", n)
     except RuntimeError:  # the backend already started (JAX was used before mauv was imported)
         return 0
     return n

@@ -362,12 +362,12 @@ def world_plant_step(
         walls = query(wp.geometry, p0)
         return QueryCache(points=p0, walls=replace(walls, primitive=walls.primitive.astype(jnp.int32)))
 
-    moved = jnp.sqrt(jnp.sum((p0 - cache.points) ** 2, -1))
-    lower = cache.walls.clearance[1:] - moved[1:] - wp.sphere_radii
-    need = (jnp.max(moved) > refresh_distance) | (jnp.min(lower) < reach)
     if exact_query or branch_free:
         cache = fresh()
     else:
+        moved = jnp.sqrt(jnp.sum((p0 - cache.points) ** 2, -1))
+        lower = cache.walls.clearance[1:] - moved[1:] - wp.sphere_radii
+        need = (jnp.max(moved) > refresh_distance) | (jnp.min(lower) < reach)
         cache = jax.lax.cond(need, fresh, lambda: cache)
     q0 = relinearise(cache.walls, cache.points, p0)
     near = jnp.min(q0.clearance[1:] - wp.sphere_radii) < reach
