@@ -137,6 +137,29 @@ def test_rate_feedforward_is_speed_over_bend_radius(step_fn, heading):
     assert np.all(np.asarray(out0["rate_feedforward"]) == 0.0)
 
 
+def test_roll_about_a_vertical_pipe_is_fed_forward(step_fn):
+    """Down a vertical pipe whose roll axis turns about the vertical at k rad/m (the reference's
+    ``roll_axis``), travelled at v, the set-point rolls at v·k about the body x (= the vertical);
+    the set-point's y is that axis. The bend gain (``rate_feedforward``) is off: this is the
+    set-point's own rate."""
+    k, v = 1.2, 0.08
+    z = np.linspace(0.0, 1.0, 201)
+    pts = np.stack([np.zeros_like(z), np.zeros_like(z), z], 1)
+    tans = np.tile([0.0, 0.0, 1.0], (len(z), 1))
+    stop = np.zeros(len(z))
+    stop[-1] = 1
+    ref = _reference(pts, tans, np.ones(len(z)), np.full(len(z), v), stop, np.zeros(len(z)))
+    ref = replace(ref, roll_axis=np.stack([np.cos(k * z), np.sin(k * z), np.zeros_like(z)], 1))
+    params = _params(ref, min_speed_factor=1.0)
+    i = 100
+    state = replace(BLOCK.init(params, None), k=jnp.asarray(i - 5, jnp.int32))
+    y_i = np.array([math.cos(k * z[i]), math.sin(k * z[i]), 0.0])
+    q = quaternion_from_axes(jnp.asarray(tans[i]), jnp.asarray(y_i), jnp.cross(jnp.asarray(tans[i]), jnp.asarray(y_i)))
+    _, out = step_fn(params, state, pts[i], q, jnp.array([v, 0.0, 0.0]))
+    np.testing.assert_allclose(quat.rotate(out["attitude_setpoint"], jnp.asarray([0.0, 1.0, 0.0])), y_i, atol=1e-9)
+    np.testing.assert_allclose(out["rate_feedforward"], [v * k, 0.0, 0.0], rtol=1e-3, atol=1e-9)
+
+
 def test_cross_track_clamped_to_the_clearance_and_wild_estimates_ignored(step_fn):
     ref, _ = _out_and_back()
     params = _params(ref)
@@ -281,23 +304,106 @@ def _corner_reference():
     return _reference(pts, tans, np.ones(202), speed, stop, np.zeros(202), pad=10), ey
 
 
-def test_turn_in_place_at_a_corner(step_fn):
-    ref, ey = _corner_reference()
-    params = _params(ref)
+def _trapezoid(t, angle, rate, accel):
+    """Angle (rad) of the continuous rest-to-rest trapezoidal profile at time t (independent truth)."""
+    t_a = min(rate / accel, math.sqrt(angle / accel))  # triangular when the cruise rate is not reached
+    w = accel * t_a
+    t_c = (angle - accel * t_a ** 2) / w
+    t_end = 2 * t_a + t_c
+    if t <= t_a:
+        return 0.5 * accel * t * t
+    if t <= t_a + t_c:
+        return 0.5 * accel * t_a ** 2 + w * (t - t_a)
+    if t <= t_end:
+        return angle - 0.5 * accel * (t_end - t) ** 2
+    return angle
+
+
+def _turn_at_corner(step_fn, params, lag=1):
+    """Arrive at the corner of :func:`_corner_reference` and turn there with a vehicle whose
+    attitude is the set-point of ``lag`` updates before. Returns per update (set-point quaternion,
+    rate feed-forward, turning flag, the vehicle's attitude)."""
     state = BLOCK.init(params, None)
     corner = np.array([1.0, 0.0, 0.0])
     state, out = step_fn(params, state, corner - [0.3, 0, 0], _heading_q(EX), jnp.array([0.2, 0, 0]))
-    state, out = step_fn(params, state, corner, _heading_q(EX), jnp.array([0.0, 0, 0]))
-    assert float(out["turning"]) == 1.0 and float(out["surge_setpoint"]) == 0.0
-    assert np.allclose(quat.rotate(out["attitude_setpoint"], jnp.asarray(EX)), ey, atol=1e-12)
-    # still turning while the heading is 5° short, released within 2°
-    for yaw_deg, turning in ((45.0, 1.0), (85.0, 1.0), (89.0, 0.0)):
-        state, out = step_fn(params, state, corner, quat.from_euler(0.0, 0.0, math.radians(yaw_deg)),
-                             jnp.array([0.0, 0, 0]))
-        assert float(out["turning"]) == turning, yaw_deg
-    state, out = step_fn(params, state, corner + [0, 0.05, 0], _heading_q(ey), jnp.array([0.05, 0, 0]))
-    assert float(out["progress"]) == pytest.approx(1.05, abs=1e-9)
-    assert np.allclose(out["reference_tangent"], ey)
+    history = [_heading_q(EX)] * (lag + 1)
+    rows = []
+    for _ in range(200):
+        q = history[-1 - lag]
+        state, out = step_fn(params, state, corner, q, jnp.array([0.0, 0, 0]))
+        history.append(out["attitude_setpoint"])
+        rows.append((np.asarray(out["attitude_setpoint"]), np.asarray(out["rate_feedforward"]),
+                     float(out["turning"]), np.asarray(q)))
+        if not rows[-1][2]:
+            break
+    return rows, out
+
+
+def test_turn_in_place_follows_a_rate_and_acceleration_limited_profile(step_fn):
+    """At a 90° corner the set-point's heading slews along the trapezoid of ω_max = 120 °/s and
+    a = 240 °/s² (closed form: 0.5 s up, 0.25 s at 120 °/s, 0.5 s down) — not a step —, level, with the
+    rate feed-forward equal to the set-point's own angular velocity (the rotation between
+    consecutive set-points over the period), and the stop is released only after the profile
+    has arrived and the heading is within 2°."""
+    ref, ey = _corner_reference()
+    params = _params(ref)
+    rows, out = _turn_at_corner(step_fn, params)
+    h = 0.02
+    x_sp = np.array([np.asarray(quat.rotate(jnp.asarray(r[0]), jnp.asarray(EX))) for r in rows])
+    psi = np.arctan2(x_sp[:, 1], x_sp[:, 0])
+    np.testing.assert_allclose(x_sp[:, 2], 0.0, atol=1e-12)
+    turning = np.array([r[2] for r in rows])
+    assert turning[:-1].all() and not turning[-1]
+    # the discrete profile against the continuous trapezoid (update k ends at t = (k + 1) h)
+    truth = np.array([_trapezoid((k + 1) * h, math.pi / 2, math.radians(120), math.radians(240)) for k in range(len(psi))])
+    assert np.max(np.abs(psi - truth)) < math.radians(1.5)
+    rate = np.diff(np.r_[0.0, psi]) / h
+    assert rate.max() <= math.radians(120) + 1e-9 and rate.min() >= 0.0
+    accel = np.abs(np.diff(np.r_[0.0, rate])) / h
+    assert np.max(accel[:-1]) <= math.radians(240) * (1 + 1e-9)
+    assert accel[-1] <= math.radians(240) * 1.15  # the last step covers what is left of the angle
+    assert 1.2 < len(rows) * h < 1.35  # 1.25 s of profile, released as it arrives (the hull 0.05° behind)
+    np.testing.assert_allclose(x_sp[-1], ey, atol=1e-12)
+    assert x_sp[-2] @ ey < 1.0 - 1e-9
+    # feed-forward = rotation vector of q_{k-1}* ⊗ q_k over h, in the body (= previous set-point) frame
+    for k in range(1, len(rows) - 1):
+        q_rel = np.asarray(quat.multiply(quat.conjugate(jnp.asarray(rows[k - 1][0])), jnp.asarray(rows[k][0])))
+        angle = 2 * math.atan2(np.linalg.norm(q_rel[1:]), q_rel[0])
+        axis = q_rel[1:] / max(np.linalg.norm(q_rel[1:]), 1e-300)
+        np.testing.assert_allclose(rows[k][1], axis * angle / h, atol=1e-9)
+    # a vehicle that lags the set-point by 0.3 s is still turning when the profile has arrived
+    rows_lag, _ = _turn_at_corner(step_fn, params, lag=15)
+    assert len(rows_lag) > len(rows)
+    for _, _, turning_flag, q in rows_lag[len(rows) - 1:-1]:  # from the profile's arrival on
+        heading = np.asarray(quat.rotate(jnp.asarray(q), jnp.asarray(EX)))
+        assert turning_flag == 1.0 and np.degrees(np.arccos(np.clip(heading @ ey, -1, 1))) >= 2.0 - 1e-9
+    assert rows_lag[-1][2] == 0.0
+
+
+def test_a_reversal_turns_about_the_vertical():
+    """A 180° turn in place from a hull pitched 0.6° nose up turns in heading (yaw) and brings the
+    elevation to the target's linearly with the heading: never over the top. (The geodesic between
+    nearly opposite axes would pitch through the vertical.)"""
+    from mauv.control.guidance import _slew
+
+    ref, _ = _corner_reference()
+    params = _params(ref)
+    x = jnp.asarray([1.0, 0.0, -0.01]) / math.sqrt(1.0001)
+    x_to = jnp.asarray([-1.0, 0.0, 0.0])
+    w = jnp.asarray(0.0)
+    xs = []
+    for _ in range(400):
+        x, w, _ = _slew(x, x_to, w, params)
+        xs.append(np.asarray(x))
+        if np.all(xs[-1] == np.asarray(x_to)):
+            break
+    xs = np.array(xs)
+    assert np.all(xs[-1] == np.asarray(x_to))
+    assert np.max(np.abs(xs[:, 2])) <= 0.01 / math.sqrt(1.0001) + 1e-12
+    psi = np.unwrap(np.arctan2(xs[:, 1], xs[:, 0]))
+    assert np.all(np.diff(psi) * np.sign(psi[-1]) >= -1e-12) and abs(abs(psi[-1]) - math.pi) < 1e-9
+    # 180° at 120 °/s, 240 °/s²: 0.5 s + 1 s + 0.5 s
+    assert 1.95 < len(xs) * 0.02 < 2.1
 
 
 def test_stop_dwell_holds_the_stop_point_before_turning(step_fn):
@@ -318,7 +424,9 @@ def test_stop_dwell_holds_the_stop_point_before_turning(step_fn):
             assert float(out["surge_setpoint"]) == pytest.approx(-1.0 * 0.004, abs=1e-12)
             assert np.allclose(quat.rotate(out["attitude_setpoint"], jnp.asarray(EX)), EX, atol=1e-9)
     assert turning.index(1.0) == 24 and all(turning[24:])
-    assert np.allclose(quat.rotate(out["attitude_setpoint"], jnp.asarray(EX)), ey, atol=1e-12)
+    # six updates into the turn the set-point has slewed (a·(6h)²/2 ≈ 1.7°) towards the next leg
+    x_sp = np.asarray(quat.rotate(out["attitude_setpoint"], jnp.asarray(EX)))
+    assert 0.0 < x_sp @ ey < math.sin(math.radians(3.0))
 
 
 def test_a_samples_own_lookahead_replaces_the_guidances(step_fn):

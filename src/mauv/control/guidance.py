@@ -47,10 +47,17 @@ Law, per update (period h = 1/rate_hz):
    approaching asymptotically) and, past it, a hold k_hold d < 0 (backs up onto the stop point).
    ``surge_setpoint`` = heading_sign · v.
 4. **Stops**: when the projection sits at a stop with |d| < ``stop_tolerance`` and the estimated
-   surge speed below ``stop_speed``, the block turns in place: surge 0, attitude set-point the
-   heading after the stop, until the attitude error is below ``stop_attitude_tol``; then the stop
-   is released. With ``stop_dwell`` > 0 it first holds the stop point (surge k_hold d) that long,
-   so it turns at rest. The last sample's stop ends the mission (``done`` = 1, ``phase`` = 2). A
+   surge speed below ``stop_speed``, the block turns in place: the attitude set-point's x axis
+   slews from where it was to the heading after the stop along a rate- and
+   acceleration-limited profile (``turn_rate``, ``turn_accel``: trapezoidal in the slewed angle,
+   ẇ = ±a, w ≤ ω_max, braking at w ≈ √(2aΦ) with Φ the angle still to go), heading ψ and elevation θ
+   moving together in proportion so that a reversal turns about the vertical (yaw), never over
+   the top; its angular velocity ψ̇ ẑ + θ̇ ŷ_level is the rate feed-forward while turning
+   (a step of the set-point asked the attitude loop for a 180° error at once: 0.8 s of saturated
+   yaw and most of a mission's yaw tracking error). The stop is released once the profile has
+   arrived and the attitude error is below ``stop_attitude_tol``; surge 0 meanwhile. With
+   ``stop_dwell`` > 0 it first holds the stop point (surge k_hold d) that long, so it turns at
+   rest. The last sample's stop ends the mission (``done`` = 1, ``phase`` = 2). A
    reference sample's own ``lookahead`` (> 0, e.g. on a bend's chords) replaces Δ there.
    **Confirmed arrival** (a block built with ``confirm_arrival``; input ``position_std_max``, the
    estimator's largest position 1σ, √λ_max of its 3×3 position covariance): the last stop counts
@@ -68,13 +75,17 @@ Law, per update (period h = 1/rate_hz):
    body frame (``rate_feedforward``, rad/s) and added to the attitude loop's rate set-point
    (:class:`mauv.control.modes.AttitudeController`). Without it a proportional attitude loop of
    gain K lags a bend of radius R by ≈ v/(R K) (a few degrees at R1's bend speeds), and the hull
-   drifts outward in every bend. dt/ds is a forward difference over 2 cm of the reference.
+   drifts outward in every bend. dt/ds is a forward difference over 2 cm of the reference. The
+   turn in place (item 4) and the roll about a vertical pipe (the reference's ``roll_axis``
+   turning along s, weighted by 1 − w of the zero-roll blend, ω = v · y × dy/ds) feed their own
+   rates forward whatever this gain: they are set-point trajectories, not path corrections.
 
 All in ``jax.numpy``, no Python control flow on traced values (jit/vmap safe).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -114,7 +125,8 @@ class GuidanceParams:
     holds the stop point this long before it turns, so that it turns at rest — a hull that turns
     while it still moves slides sideways, it has no sway force to stop that); ``arrival_std`` /
     ``arrival_search`` (m: the confirmed arrival of a ``confirm_arrival`` block, module docstring,
-    item 4); ``dt`` (s, the block period).
+    item 4); ``turn_rate`` (rad/s) / ``turn_accel`` (rad/s²): the turn in place's slew limits
+    (item 4); ``dt`` (s, the block period).
     """
 
     reference: Any
@@ -141,6 +153,8 @@ class GuidanceParams:
     stop_dwell: Array = 0.0
     arrival_std: Array = 0.02
     arrival_search: Array = 1.0
+    turn_rate: Array = math.radians(120.0)
+    turn_accel: Array = math.radians(240.0)
 
 
 def guidance_params(reference, *, hull_radius: float, rate_hz: float = 50.0, lookahead: float = 0.1,
@@ -152,14 +166,16 @@ def guidance_params(reference, *, hull_radius: float, rate_hz: float = 50.0, loo
                     speed_lead: float = 0.5, reject_distance: float = 0.15, los_filter: float = 0.0,
                     slowdown_filter: float = 1.0, cross_track_damping: float = 0.0,
                     rate_feedforward: float = 0.0, stop_dwell: float = 0.0, arrival_std: float = 0.02,
-                    arrival_search: float = 1.0) -> GuidanceParams:
+                    arrival_search: float = 1.0, turn_rate_deg_s: float = 120.0,
+                    turn_accel_deg_s2: float = 240.0) -> GuidanceParams:
     """:class:`GuidanceParams` with the documented defaults; every value checked (ValueError names it)."""
     reverse_lookahead = lookahead if reverse_lookahead is None else reverse_lookahead
     values = dict(hull_radius=hull_radius, rate_hz=rate_hz, lookahead=lookahead, reverse_lookahead=reverse_lookahead,
                   integral_limit=integral_limit,
                   align_angle_deg=align_angle_deg, creep_speed=creep_speed, hold_gain=hold_gain,
                   stop_tolerance=stop_tolerance, stop_speed=stop_speed, stop_attitude_tol_deg=stop_attitude_tol_deg,
-                  reject_distance=reject_distance, arrival_std=arrival_std)
+                  reject_distance=reject_distance, arrival_std=arrival_std, turn_rate_deg_s=turn_rate_deg_s,
+                  turn_accel_deg_s2=turn_accel_deg_s2)
     for key, value in values.items():
         if not (np.isfinite(value) and value > 0):
             raise ValueError(f"guidance: {key} = {value}: must be a finite number > 0")
@@ -182,7 +198,8 @@ def guidance_params(reference, *, hull_radius: float, rate_hz: float = 50.0, loo
                           reject_distance=f(reject_distance), los_filter=f(los_filter),
                           slowdown_filter=f(slowdown_filter), cross_track_damping=f(cross_track_damping),
                           rate_feedforward=f(rate_feedforward), dt=f(1.0 / rate_hz), stop_dwell=f(stop_dwell),
-                          arrival_std=f(arrival_std), arrival_search=f(arrival_search))
+                          arrival_std=f(arrival_std), arrival_search=f(arrival_search),
+                          turn_rate=f(np.radians(turn_rate_deg_s)), turn_accel=f(np.radians(turn_accel_deg_s2)))
 
 
 @pytree_dataclass
@@ -190,7 +207,9 @@ class GuidanceState:
     """``k`` segment index, ``frac`` position in it (0…1), ``released`` last released stop (−1: none),
     ``turning`` (0/1), ``done`` (0/1), ``y_prev`` (3) last set-point's body y axis, ``sigma`` (3) LOS integral (m·s),
     ``e_los`` / ``e_slow`` (3) the cross-track error low-passed for the LOS law and for the slow-down (m),
-    ``dwell`` (s) time held at the present stop since arriving (0 away from a stop)."""
+    ``dwell`` (s) time held at the present stop since arriving (0 away from a stop), ``x_sp`` (3) the
+    last set-point's body x axis (zeros before the first update: the estimated heading is taken),
+    ``slew`` (rad/s) the turn in place's present slew rate (0 when not turning)."""
 
     k: Array
     frac: Array
@@ -202,6 +221,8 @@ class GuidanceState:
     e_los: Array
     e_slow: Array
     dwell: Array = 0.0
+    x_sp: Array = (0.0, 0.0, 0.0)
+    slew: Array = 0.0
 
 
 def _normalize(v, fallback):
@@ -225,6 +246,11 @@ def quaternion_from_axes(x, y, z):
     return q * jnp.where(q[0] < 0, -1.0, 1.0)
 
 
+def level_weight(x_d):
+    """Weight of the zero-roll axis in :func:`level_attitude`: min(1, ‖ẑ × x‖ / sin 30°)."""
+    return jnp.clip(jnp.linalg.norm(jnp.cross(_DOWN, x_d)) / 0.5, 0.0, 1.0)
+
+
 def level_attitude(x_d, y_prev):
     """Set-point with body x = ``x_d`` and zero roll (y horizontal), blended to ``y_prev`` near vertical.
 
@@ -232,7 +258,7 @@ def level_attitude(x_d, y_prev):
     """
     y_level = jnp.cross(_DOWN, x_d)
     s = jnp.linalg.norm(y_level)
-    w = jnp.clip(s / 0.5, 0.0, 1.0)
+    w = level_weight(x_d)
     y_level = y_level / jnp.where(s > 1e-12, s, 1.0)
     y_tr = y_prev - jnp.dot(y_prev, x_d) * x_d
     y_tr = _normalize(y_tr, _normalize(jnp.cross(x_d, jnp.asarray([1.0, 0.0, 0.0])), jnp.asarray([0.0, 1.0, 0.0])))
@@ -243,6 +269,36 @@ def level_attitude(x_d, y_prev):
 
 def _lerp(a, b, t):
     return a + t * (b - a)
+
+
+def _heading_elevation(x):
+    """(ψ, θ) of a body x axis in NED: heading about the vertical and elevation, nose up > 0."""
+    return jnp.arctan2(x[1], x[0]), jnp.arctan2(-x[2], jnp.hypot(x[0], x[1]))
+
+
+def _slew(x_from, x_to, rate, params: GuidanceParams):
+    """One period of the turn in place (module docstring, item 4): the set-point's x axis moved from
+    ``x_from`` towards ``x_to`` with ψ and θ in proportion, the slewed angle Φ = √(Δψ² + Δθ²) at the
+    rate w = min(rate + a·h, ω_max, w_b), w_b (w_b + a h) / 2a = Φ the discrete form of √(2aΦ).
+    Returns (x (3,), w (rad/s), ω (3, NED rad/s: the set-point's angular velocity over the
+    period)); x is ``x_to`` exactly once it has arrived."""
+    psi0, th0 = _heading_elevation(x_from)
+    psi1, th1 = _heading_elevation(x_to)
+    d_psi = jnp.remainder(psi1 - psi0 + jnp.pi, 2.0 * jnp.pi) - jnp.pi
+    d_th = th1 - th0
+    phi = jnp.hypot(d_psi, d_th)
+    a, h = params.turn_accel, params.dt
+    # the discrete braking bound: from w, steps of w h, (w − a h) h, … cover w (w + a h) / 2a ≤ Φ
+    w_brake = 0.5 * (jnp.sqrt((a * h) ** 2 + 8.0 * a * phi) - a * h)
+    w = jnp.minimum(jnp.minimum(rate + a * h, params.turn_rate), w_brake)
+    frac = jnp.clip(w * h / jnp.maximum(phi, 1e-12), 0.0, 1.0)
+    arrived = (frac >= 1.0) | (phi <= 1e-9)
+    psi, th = psi0 + frac * d_psi, th0 + frac * d_th
+    x = jnp.stack([jnp.cos(th) * jnp.cos(psi), jnp.cos(th) * jnp.sin(psi), -jnp.sin(th)])
+    x = jnp.where(arrived, x_to, x)
+    y_level = jnp.stack([-jnp.sin(psi), jnp.cos(psi), 0.0])
+    omega = (frac / h) * (d_psi * _DOWN + d_th * y_level)
+    return x, jnp.where(arrived, 0.0, w), omega
 
 
 def guidance_step(params: GuidanceParams, state: GuidanceState, position, attitude, velocity, window: int,
@@ -367,9 +423,13 @@ def guidance_step(params: GuidanceParams, state: GuidanceState, position, attitu
     corner = (~final) & (jnp.sum((ref.position[nxt] - ref.position[stop_lim]) ** 2) < 1e-18)
     nxt = jnp.where(corner, nxt, stop_lim)
     x_turn = ref.heading_sign[nxt] * ref.tangent[nxt]
-    x_d = jnp.where(turning, x_turn, x_los)
+    x_prev = _normalize(jnp.asarray(state.x_sp, float), x_body)
+    x_slew, slew, omega_turn = _slew(x_prev, x_turn, jnp.where(turning, state.slew, 0.0), params)
+    x_d = jnp.where(turning, x_slew, x_los)
     alpha = jnp.arccos(jnp.clip(jnp.dot(x_body, x_d), -1.0, 1.0))
-    release = turning & ~final & (alpha < params.stop_attitude_tol)
+    alpha_turn = jnp.arccos(jnp.clip(jnp.dot(x_body, x_turn), -1.0, 1.0))
+    slewed = jnp.all(x_slew == x_turn)
+    release = turning & ~final & slewed & (alpha_turn < params.stop_attitude_tol)
 
     # 3. speed with the off-centre and misalignment slow-down
     f_r = jnp.clip(1.0 - (jnp.linalg.norm(e_slow) / clearance) ** 2, 0.0, 1.0)
@@ -389,11 +449,18 @@ def guidance_step(params: GuidanceParams, state: GuidanceState, position, attitu
     ds = _FF_STEP
     t_plus = jnp.stack([jnp.interp(s_att + ds, s_win, ref.tangent[j, i]) for i in range(3)])
     omega_ned = v * jnp.cross(t_ff, (t_plus - t_ff) / ds)
-    omega_ff = params.rate_feedforward * quat.rotate_inverse(q, omega_ned)
-    omega_ff = jnp.where(turning | done | ~valid, 0.0, omega_ff)
+    omega_ned = params.rate_feedforward * omega_ned
 
-    # near the vertical the roll follows the reference's roll axis (the exit pipe's level axis)
-    hint = ref.roll_axis[jb] if ref.roll_axis is not None else state.y_prev
+    # near the vertical the roll follows the reference's roll axis (the exit pipe's level axis,
+    # turning along the vertical run), whose own rate is fed forward with the blend's weight
+    if ref.roll_axis is not None:
+        hint = _lerp(ref.roll_axis[jb], ref.roll_axis[jb1], lb)
+        y_plus = jnp.stack([jnp.interp(s_r + ds, s_win, ref.roll_axis[j, i]) for i in range(3)])
+        omega_ned = omega_ned + (1.0 - level_weight(x_d)) * v * jnp.cross(hint, y_plus) / ds
+    else:
+        hint = state.y_prev
+    omega_ned = jnp.where(turning, omega_turn, omega_ned)
+    omega_ff = jnp.where(done | ~valid, 0.0, quat.rotate_inverse(q, omega_ned))
     q_sp, y_new = level_attitude(x_d, hint)
 
     # ILOS integral at the LOS loop's own rate |v|/Δ (so k_i is a fraction of the loop bandwidth
@@ -415,6 +482,8 @@ def guidance_step(params: GuidanceParams, state: GuidanceState, position, attitu
         e_los=e_los,
         e_slow=e_slow,
         dwell=jnp.where(turning, 0.0, dwell),
+        x_sp=x_d,
+        slew=jnp.where(turning & ~release, slew, 0.0),
     )
     outputs = {
         "attitude_setpoint": q_sp,
@@ -480,7 +549,8 @@ class GuidanceBlock(Block):
     def init(self, params: GuidanceParams, key):
         return GuidanceState(k=jnp.asarray(0, jnp.int32), frac=jnp.asarray(0.0), released=jnp.asarray(-1, jnp.int32),
                              turning=jnp.asarray(0.0), done=jnp.asarray(0.0), y_prev=jnp.asarray([0.0, 1.0, 0.0]),
-                             sigma=jnp.zeros(3), e_los=jnp.zeros(3), e_slow=jnp.zeros(3), dwell=jnp.asarray(0.0))
+                             sigma=jnp.zeros(3), e_los=jnp.zeros(3), e_slow=jnp.zeros(3), dwell=jnp.asarray(0.0),
+                             x_sp=jnp.zeros(3), slew=jnp.asarray(0.0))
 
     def step(self, params: GuidanceParams, state: GuidanceState, inputs, t):
         x = {k: jnp.broadcast_to(jnp.asarray(v, dtype=float), _SHAPES[k]) for k, v in inputs.items()}
