@@ -132,9 +132,12 @@ def test_return_is_nose_first_where_the_target_lets_the_hull_turn():
     assert lab.options["return"].startswith("nose first") and straight.options["return"] == "in reverse"
 
 
-def test_vertical_pipe_rolls_to_the_exit_pipes_level_axis():
-    """In the lab's 1.5 m drop the body y set-point is the level axis of the pipe after the drop:
-    going down (east → down → north) starboard must end east; coming up (south → up → west) north."""
+def test_vertical_pipe_rolls_from_the_entry_to_the_exit_pipes_level_axis():
+    """In the lab's 1.5 m drop the body y set-point turns about the vertical from the level axis of
+    the pipe before the drop to that of the pipe after it, along the smoothstep 3f² − 2f³ of the
+    fraction f of the travel time (∫ ds / v of the reference's speeds) through the straight part
+    of the near-vertical run — not in the bends into and out of it: going down (east → down → north) starboard
+    turns from south to east; coming up (south → up → west) from west to north."""
     import numpy as np
 
     from mauv.mission.reference import roll_axes
@@ -142,16 +145,42 @@ def test_vertical_pipe_rolls_to_the_exit_pipes_level_axis():
     m = prepare_mission("lab")
     r, n = m.reference, int(m.reference.n)
     x = np.asarray(r.tangent)[:n] * np.asarray(r.heading_sign)[:n, None]
+    s = np.asarray(r.s)[:n]
+    v = np.asarray(r.speed)[:n]
+    tau = np.r_[0.0, np.cumsum(np.diff(s) / np.maximum(0.5 * (v[1:] + v[:-1]), 0.01))]
     vertical = np.abs(x[:, 2]) > 0.866
     leg = np.asarray(r.leg)[:n]
     axes = np.asarray(r.roll_axis)[:n]
-    np.testing.assert_allclose(axes[vertical & (leg == 0)], [[0.0, 1.0, 0.0]] * int(np.sum(vertical & (leg == 0))), atol=1e-12)
-    np.testing.assert_allclose(axes[vertical & (leg == 1)], [[1.0, 0.0, 0.0]] * int(np.sum(vertical & (leg == 1))), atol=1e-12)
+    for value, entry, exit_ in ((0, (-1.0, 0.0), (0.0, 1.0)), (1, (0.0, -1.0), (1.0, 0.0))):
+        run = np.flatnonzero(vertical & (leg == value))
+        assert run.size > 50 and np.all(np.diff(run) == 1)  # one drop per leg
+        straight = run[np.asarray(r.curvature)[run] <= 0]
+        assert straight.size > 50 and np.all(np.diff(straight) == 1)
+        t0, t1 = tau[straight[0]], tau[straight[-1]]
+        assert 4.5 < t1 - t0 < 6.0
+        f = np.clip((tau[run] - t0) / (t1 - t0), 0.0, 1.0)
+        f = f * f * (3 - 2 * f)
+        phi0, phi1 = np.arctan2(entry[1], entry[0]), np.arctan2(exit_[1], exit_[0])
+        dphi = np.remainder(phi1 - phi0 + np.pi, 2 * np.pi) - np.pi  # the shorter way: ±90°
+        assert abs(abs(dphi) - np.pi / 2) < 1e-12
+        phi = phi0 + f * dphi
+        np.testing.assert_allclose(axes[run], np.stack([np.cos(phi), np.sin(phi), 0 * phi], 1), atol=1e-12)
+        # no roll in the bends' near-vertical parts; continuous with the level axes on either side
+        bend_in, bend_out = run[run < straight[0]], run[run > straight[-1]]
+        assert bend_in.size > 5 and bend_out.size > 5
+        np.testing.assert_allclose(axes[bend_in][:, :2], np.tile(entry, (bend_in.size, 1)), atol=1e-12)
+        np.testing.assert_allclose(axes[bend_out][:, :2], np.tile(exit_, (bend_out.size, 1)), atol=1e-12)
+        np.testing.assert_allclose(axes[run[0] - 1][:2], entry, atol=1e-9)
+        np.testing.assert_allclose(axes[run[-1] + 1][:2], exit_, atol=1e-9)
     # away from the vertical: the level axis ẑ × x, orthogonal to x and horizontal
     level = ~vertical
     np.testing.assert_allclose(np.sum(axes[level] * x[level], 1), 0.0, atol=1e-9)
     np.testing.assert_allclose(axes[level][:, 2], 0.0, atol=1e-12)
     assert roll_axes(np.array([[0.0, 0.0, 1.0]]), np.array([0])).shape == (1, 3)
+    # without arc lengths every near-vertical sample takes the exit pipe's axis at once
+    at_once = roll_axes(x, leg)
+    np.testing.assert_allclose(at_once[vertical & (leg == 0)], [[0.0, 1.0, 0.0]] * int(np.sum(vertical & (leg == 0))),
+                               atol=1e-12)
 
 
 def test_perception_localisation_swaps_in_the_structured_light_fix():

@@ -361,14 +361,23 @@ def _leg(network, route, segments, nodes, spacing: float, junction_stop: bool, h
 NEAR_VERTICAL = math.cos(math.radians(30.0))
 
 
-def roll_axes(headings, leg) -> np.ndarray:
+def roll_axes(headings, leg, progress=None, rolling=None) -> np.ndarray:
     """Body y axis of the zero-roll set-point per sample, for headings x (K, 3, body x in NED).
 
     Away from the vertical it is the level axis ŷ = ẑ_NED × x / ‖·‖. A near-vertical heading
-    (|x·ẑ| > cos 30°) has no level axis; there the set-point rolls to the level axis of the next
-    non-vertical heading on the same leg (the previous one at a leg's end), so the vehicle comes
-    out of a vertical pipe already rolled for the pipe it enters: the roll happens where it is
-    free (about the vertical, no restoring moment), not in the exit bend."""
+    (|x·ẑ| > cos 30°) has no level axis; there the set-point rolls from the level axis of the
+    previous non-vertical heading on the same leg to that of the next one, so the vehicle comes out
+    of a vertical pipe already rolled for the pipe it enters: the roll happens where it is free
+    (about the vertical, no restoring moment), not in the exit bend. With ``progress`` (K,), a
+    coordinate that grows along the route (:func:`build_reference` passes the reference's travel
+    time ∫ ds / v), the roll is spread over the whole near-vertical run, the horizontal angle of
+    the axis following a smoothstep 3f² − 2f³ of the run's fraction f of that coordinate: zero
+    roll rate where the roll begins and ends, and in time a peak of 1.5 × the mean. Without
+    ``progress`` every near-vertical sample takes the next axis at once. ``rolling`` (K,) bool, optional: the samples where the roll may
+    happen (e.g. the straight ones, so that the hull does not roll in a bend); within a run the
+    roll is then spread over those samples only, the entry axis held before them and the exit
+    axis after. A run at the start of a leg takes the next axis, one at its end holds the
+    previous."""
     x = np.asarray(headings, float)
     down = np.array([0.0, 0.0, 1.0])
     y = np.cross(down, x)
@@ -379,15 +388,29 @@ def roll_axes(headings, leg) -> np.ndarray:
     leg = np.asarray(leg)
     for value in np.unique(leg):
         idx = np.flatnonzero(leg == value)
-        nxt = None
-        for i in idx[::-1]:  # next level sample ahead
-            if level[i]:
-                nxt = i
-            elif nxt is not None:
-                out[i] = y[nxt]
-        levels = idx[level[idx]]
-        if levels.size:  # past the leg's last level sample: hold its axis
-            out[idx[idx > levels[-1]]] = y[levels[-1]]
+        # maximal runs of near-vertical samples within the leg: [a, b] positions in idx
+        vertical = ~level[idx]
+        edges = np.flatnonzero(np.diff(np.r_[0, vertical.astype(int), 0]))
+        for a, b in zip(edges[::2], edges[1::2] - 1):
+            before = idx[a - 1] if a > 0 else None
+            after = idx[b + 1] if b + 1 < idx.size else None
+            run = idx[a:b + 1]
+            if after is None and before is None:  # a leg with no level heading: nothing to roll to
+                continue
+            if before is None or after is None or progress is None:
+                out[run] = y[after if after is not None else before]
+                continue
+            s_run = np.asarray(progress, float)[np.r_[before, run, after]]
+            lo, hi = s_run[0], s_run[-1]
+            if rolling is not None and np.any(np.asarray(rolling)[run]):
+                free = run[np.asarray(rolling)[run]]
+                lo, hi = float(np.asarray(progress)[free[0]]), float(np.asarray(progress)[free[-1]])
+            f = np.clip((s_run[1:-1] - lo) / max(hi - lo, 1e-12), 0.0, 1.0)
+            f = f * f * (3.0 - 2.0 * f)
+            phi0 = math.atan2(y[before, 1], y[before, 0])
+            dphi = math.remainder(math.atan2(y[after, 1], y[after, 0]) - phi0, 2.0 * math.pi)
+            phi = phi0 + f * dphi
+            out[run] = np.stack([np.cos(phi), np.sin(phi), np.zeros_like(phi)], axis=1)
     return out
 
 
@@ -494,7 +517,12 @@ def build_reference(network, route, *, cruise_speed: float = 0.3, bend_speed: fl
         tail = np.repeat(a[-1:], pad, axis=0) if value is None else np.full((pad,) + a.shape[1:], value, a.dtype)
         return np.concatenate([a, tail])
 
-    roll_axis = roll_axes(heading[:, None] * tans, leg)
+    # the roll about a vertical pipe spread over its travel time (speeds floored at 1 cm/s) in
+    # the straight vertical pipe, not in the bends into and out of it (the lab's drop: 90° over
+    # 1.01 m and 5.2 s, peak 26 °/s; spread over the bends' near-vertical parts too, the A/B of
+    # docs/mission.md had more contacts)
+    travel_time = np.concatenate([[0.0], np.cumsum(np.diff(s) / np.maximum(0.5 * (speed[1:] + speed[:-1]), 0.01))])
+    roll_axis = roll_axes(heading[:, None] * tans, leg, travel_time, rolling=curv <= 0)
     lookahead = np.where(np.array([k == "chord" for k in kinds]), float(chord_lookahead), 0.0)
     return Reference(s=padded(s), position=padded(pts), tangent=padded(tans), heading_sign=padded(heading),
                      roll_axis=padded(roll_axis), lookahead=padded(lookahead),
