@@ -1,0 +1,86 @@
+#!/usr/bin/env python
+"""The guidance's set-point trajectories on the lab mission: turn-in-place profile and roll spread.
+
+Usage: .venv/bin/python benchmarks/turn_profile.py [--members 8] [--duration S] VARIANT ...
+
+VARIANT is ``old`` (the set-point stepped to the next heading at a turn in place — a profile of
+3600 °/s and 10⁶ °/s² — and a vertical pipe's roll axis taken at once, ``roll_axes`` without
+progress: the guidance before 2026-12-24) or ``RATE,ACCEL`` (°/s, °/s²: the turn profile's
+limits, with the roll spread over the vertical run, as shipped). Every variant flies the same
+``--members`` plants (±10 % damping and added mass, `perturbed_plant_params`) with the same
+sensor-noise keys (common random numbers), all variants in ONE vmapped batch: the guidance's
+parameters are per member. ``--duration`` (s, default the mission's scan length) cuts the run
+short, e.g. 160 s ends after the turn at the target. Per variant one JSON line: per member the
+mission metrics (radial RMS / max, attitude RMS per axis, contacts; over what was flown) and the
+radial maximum in the 35 s after the target's turn began; and their medians.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import mauv  # noqa: F401  (float64, one CPU device per core)
+from mauv.bench import machine_info
+from mauv.core.pytree import replace
+from mauv.mission import runner
+from mauv.mission.reference import roll_axes
+from mauv.sim.runner import simulate_batch
+
+KEYS = ("radial_error_rms_mm", "radial_error_max_mm", "attitude_roll_error_rms_deg", "attitude_pitch_error_rms_deg",
+        "attitude_yaw_error_rms_deg", "contact_count")
+
+
+def variant_params(guidance, spec: str):
+    """The mission's guidance parameters for one VARIANT (module docstring)."""
+    if spec == "old":
+        ref = guidance.reference
+        heading = np.asarray(ref.tangent) * np.asarray(ref.heading_sign)[:, None]
+        return replace(guidance, turn_rate=np.asarray(np.radians(3600.0)), turn_accel=np.asarray(np.radians(1e6)),
+                       reference=replace(ref, roll_axis=roll_axes(heading, np.asarray(ref.leg))))
+    rate, accel = (float(x) for x in spec.split(","))
+    return replace(guidance, turn_rate=np.asarray(np.radians(rate)), turn_accel=np.asarray(np.radians(accel)))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("variants", nargs="+")
+    ap.add_argument("--members", type=int, default=8)
+    ap.add_argument("--duration", type=float, default=None)
+    args = ap.parse_args()
+    mission = runner.prepare_mission("lab")
+    per, variants = args.members, args.variants
+    duration = mission.duration_s if args.duration is None else args.duration
+    params = dict(mission.params)
+    plants, factors = runner.perturbed_plant_params(mission, per, 0.1, 0)
+    params["plant"] = jax.tree_util.tree_map(lambda a: np.concatenate([np.asarray(a)] * len(variants)), plants)
+    guidance = [variant_params(mission.params["guidance"], v) for v in variants]
+    params["guidance"] = jax.tree_util.tree_map(lambda *a: np.stack([np.asarray(x) for x in a for _ in range(per)]),
+                                                *guidance)
+    shared = [b.name for b in mission.system.blocks if b.name not in ("plant", "guidance")]
+    keys = jnp.concatenate([jax.random.split(jax.random.PRNGKey(0), per)] * len(variants))
+    result = simulate_batch(runner._branch_free(mission.system), params, duration, keys,
+                            log_every=runner._log_every(mission), shared=shared)
+    for v, spec in enumerate(variants):
+        rows = []
+        for j in range(per):
+            run = runner.evaluate_run(mission, result.member(v * per + j), 0.0)
+            t = np.asarray(run.time)
+            turning = np.asarray(run.signals["guidance.turning"]) > 0.5
+            radial = np.asarray(run.signals["plant.radial_offset"]) * 1e3
+            row = {k: run.metrics[k] for k in KEYS}
+            if turning.any():
+                t0 = t[int(np.argmax(turning))]
+                row["radial_max_after_turn_mm"] = float(np.max(radial[(t >= t0) & (t < t0 + 35.0)]))
+            rows.append(row)
+        medians = {k: float(np.median([r[k] for r in rows if k in r])) for k in rows[0]}
+        print(json.dumps({"benchmark": "turn_profile", "variant": spec, "members": per, "duration_s": duration,
+                          "runs": rows, "median": medians, "machine": machine_info()}), flush=True)
+
+
+if __name__ == "__main__":
+    main()
