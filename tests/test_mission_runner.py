@@ -136,8 +136,8 @@ def test_vertical_pipe_rolls_from_the_entry_to_the_exit_pipes_level_axis():
     """In the lab's 1.5 m drop the body y set-point turns about the vertical from the level axis of
     the pipe before the drop to that of the pipe after it, along the smoothstep 3f² − 2f³ of the
     fraction f of the travel time (∫ ds / v of the reference's speeds) through the straight part
-    of the near-vertical run — not in the bends into and out of it: going down (east → down → north) starboard
-    turns from south to east; coming up (south → up → west) from west to north."""
+    of the near-vertical run — not in the bends into and out of it: going down (east → down →
+    north) starboard turns from south to east; coming up (south → up → west) from west to north."""
     import numpy as np
 
     from mauv.mission.reference import roll_axes
@@ -177,7 +177,7 @@ def test_vertical_pipe_rolls_from_the_entry_to_the_exit_pipes_level_axis():
     np.testing.assert_allclose(np.sum(axes[level] * x[level], 1), 0.0, atol=1e-9)
     np.testing.assert_allclose(axes[level][:, 2], 0.0, atol=1e-12)
     assert roll_axes(np.array([[0.0, 0.0, 1.0]]), np.array([0])).shape == (1, 3)
-    # without arc lengths every near-vertical sample takes the exit pipe's axis at once
+    # without a progress coordinate every near-vertical sample takes the exit pipe's axis at once
     at_once = roll_axes(x, leg)
     np.testing.assert_allclose(at_once[vertical & (leg == 0)], [[0.0, 1.0, 0.0]] * int(np.sum(vertical & (leg == 0))),
                                atol=1e-12)

@@ -373,11 +373,11 @@ def roll_axes(headings, leg, progress=None, rolling=None) -> np.ndarray:
     time ∫ ds / v), the roll is spread over the whole near-vertical run, the horizontal angle of
     the axis following a smoothstep 3f² − 2f³ of the run's fraction f of that coordinate: zero
     roll rate where the roll begins and ends, and in time a peak of 1.5 × the mean. Without
-    ``progress`` every near-vertical sample takes the next axis at once. ``rolling`` (K,) bool, optional: the samples where the roll may
-    happen (e.g. the straight ones, so that the hull does not roll in a bend); within a run the
-    roll is then spread over those samples only, the entry axis held before them and the exit
-    axis after. A run at the start of a leg takes the next axis, one at its end holds the
-    previous."""
+    ``progress`` every near-vertical sample takes the next axis at once. ``rolling`` (K,) bool,
+    optional: the samples where the roll may happen (e.g. the straight ones, so that the hull
+    does not roll in a bend); within a run the roll is then spread over those samples only, the
+    entry axis held before them and the exit axis after (over the whole run when it has none). A
+    run at the start of a leg takes the next axis, one at its end holds the previous."""
     x = np.asarray(headings, float)
     down = np.array([0.0, 0.0, 1.0])
     y = np.cross(down, x)
