@@ -385,6 +385,11 @@ def test_turn_in_place_follows_a_rate_and_acceleration_limited_profile(step_fn):
     _, out = step_fn(params, state, corner + [0, 0.05, 0], _heading_q(ey), jnp.array([0.05, 0, 0]))
     assert float(out["progress"]) == pytest.approx(1.05, abs=1e-9)
     assert np.allclose(out["reference_tangent"], ey) and float(out["surge_setpoint"]) > 0.0
+    # nonsense limits are named
+    for key, value in (("turn_rate_deg_s", 0.0), ("turn_rate_deg_s", np.nan), ("turn_accel_deg_s2", -60.0),
+                       ("turn_accel_deg_s2", np.inf)):
+        with pytest.raises(ValueError, match=f"{key} = {value}: must be a finite number > 0"):
+            _params(ref, **{key: value})
 
 
 def test_a_reversal_turns_about_the_vertical():

@@ -31,11 +31,12 @@ Law, per update (period h = 1/rate_hz):
    ahead, at the angle atan(‖e‖/Δ) from the tangent (t read ``attitude_lead`` seconds of travel
    ahead, so the lagging attitude loop turns into a bend on time). The desired body x axis is
    ``heading_sign``·m (reverse travel points the stern along m). The attitude set-point has
-   that x axis and zero roll (body y horizontal: y ∝ ẑ_NED × x); within 60° of the vertical the
-   y axis blends continuously into the reference's ``roll_axis`` (the level axis of the pipe
-   after the vertical one, :func:`mauv.mission.reference.roll_axes`; the previous set-point's y
-   for a reference without one), so vertical pipes have a defined roll and the vehicle leaves
-   them already rolled for the next pipe.
+   that x axis and zero roll (body y horizontal: y ∝ ẑ_NED × x); within 30° of the vertical the
+   y axis blends continuously into the reference's ``roll_axis`` (weight 1 − w, w = ‖ẑ × x‖ /
+   sin 30°: :func:`level_weight`), which turns from the level axis of the pipe before the
+   vertical one to that of the pipe after it (:func:`mauv.mission.reference.roll_axes`; the
+   previous set-point's y for a reference without one), so vertical pipes have a defined roll
+   and the vehicle leaves them already rolled for the next pipe.
 3. **Speed** (thesis §5.3.1: "prioritise the concentric path and penalise surge motion when out of
    alignment … motion speed reduction as the vehicle deviates away from the concentric centre"):
    v = v_ref(s) · [f_min + (1 − f_min) · f_r · f_α] with f_r = max(0, 1 − (‖e_slow‖/c)²), e_slow
@@ -248,7 +249,11 @@ def quaternion_from_axes(x, y, z):
 
 def level_weight(x_d):
     """Weight of the zero-roll axis in :func:`level_attitude`: min(1, ‖ẑ × x‖ / sin 30°)."""
-    return jnp.clip(jnp.linalg.norm(jnp.cross(_DOWN, x_d)) / 0.5, 0.0, 1.0)
+    return _weight_of(jnp.linalg.norm(jnp.cross(_DOWN, x_d)))
+
+
+def _weight_of(sin_from_vertical):
+    return jnp.clip(sin_from_vertical / 0.5, 0.0, 1.0)
 
 
 def level_attitude(x_d, y_prev):
@@ -258,7 +263,7 @@ def level_attitude(x_d, y_prev):
     """
     y_level = jnp.cross(_DOWN, x_d)
     s = jnp.linalg.norm(y_level)
-    w = level_weight(x_d)
+    w = _weight_of(s)
     y_level = y_level / jnp.where(s > 1e-12, s, 1.0)
     y_tr = y_prev - jnp.dot(y_prev, x_d) * x_d
     y_tr = _normalize(y_tr, _normalize(jnp.cross(x_d, jnp.asarray([1.0, 0.0, 0.0])), jnp.asarray([0.0, 1.0, 0.0])))

@@ -54,8 +54,8 @@ class Reference:
     int32 number of route samples; ``target_index`` int32 the sample where the vehicle stops at the
     target (the last outbound sample: ``position[target_index]`` is the arrival point, inset from an
     open-end target); ``cruise_speed`` m/s (the outbound cap); ``roll_axis`` (K, 3) the body y
-    axis the attitude set-point turns to where the hull points within 30° of the vertical (see
-    :func:`roll_axes`); ``lookahead`` (K,) m the line-of-sight lookahead on that sample (0: the
+    axis the attitude set-point turns to where the hull points within 30° of the vertical, from
+    the entry pipe's level axis to the exit pipe's along a vertical run (see :func:`roll_axes`); ``lookahead`` (K,) m the line-of-sight lookahead on that sample (0: the
     guidance's own; None: 0 everywhere).
     """
 
