@@ -84,6 +84,28 @@ def test_sinusoidal_radial_offset_gives_known_rms_max_and_path_length():
     assert m["attitude_yaw_error_max_deg"] == pytest.approx(0.0, abs=1e-9)
 
 
+def test_radial_path_error_is_measured_from_the_reference_line_not_the_centre():
+    """A reference line 9 mm east of the centerline (a bend line) with the vehicle 6 mm east and
+    its reference station 5 mm behind: 6 mm from the centre, 3 mm from the path, and the
+    along-track lag counted as axial error only."""
+    n = 100
+    t, sig = base_log(n)
+    east = np.array([0.0, 1.0, 0.0])
+    sig["plant.position"] = sig["plant.centerline"] + 0.006 * east
+    sig["plant.radial_offset"] = np.full(n, 0.006)
+    sig["guidance.reference_position"] = sig["plant.centerline"] + 0.009 * east - [0.005, 0.0, 0.0]
+    sig["plant.position"][40] += 0.004 * east  # one sample 10 mm off the centre, 1 mm beyond the path
+    sig["plant.radial_offset"][40] = 0.010
+    m = metrics(t, sig)
+    assert m["radial_error_max_mm"] == pytest.approx(10.0, rel=1e-12)
+    assert m["radial_path_error_max_mm"] == pytest.approx(3.0, rel=1e-9)
+    expected = math.sqrt(((n - 1) * 3.0 ** 2 + 1.0 ** 2) / n)
+    assert m["radial_path_error_rms_mm"] == pytest.approx(expected, rel=1e-9)
+    assert m["axial_error_mean_mm"] == pytest.approx(5.0, rel=1e-9)
+    row = next(r for r in spec_sheet(m) if r["specification"].startswith("Radial error from the reference path"))
+    assert row["measured"].startswith("2.99 / 3")
+
+
 @pytest.mark.parametrize(
     "tangent, offset, azimuth",
     [

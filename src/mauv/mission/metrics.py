@@ -40,6 +40,13 @@ Definitions (all on the TRUE state ``plant.*`` against what the guidance asked f
   north projected instead. ``radial_bias_mm`` and ``radial_bias_azimuth_deg`` are the length and
   azimuth of the mean offset vector (a systematic offset, e.g. buoyancy), and
   ``radial_error_azimuth_at_max_deg`` the azimuth at the largest offset.
+* **Radial error from the reference path** (m): ‖(p − p_ref) − ((p − p_ref)·t_ref) t_ref‖, the
+  true origin's distance from the guidance's reference line (``guidance.reference_position``,
+  ``guidance.reference_tangent``), an along-track difference left out. It equals the radial
+  tracking error above where the reference is the centerline; in the lab's bends the reference
+  is the bend line, shifted inward on purpose (``mauv.mission.reference.shift_bends``,
+  docs/mission.md), and this figure shows how well that line is tracked, while the one above —
+  the acceptance figure — includes the shift.
 * **Attitude tracking error** (item 6, per axis): the ZYX Euler angles (roll, pitch, yaw) of
   q_e = q_sp* ⊗ q with q = ``plant.attitude`` and q_sp = ``guidance.attitude_setpoint`` (both
   body→NED, Hamilton, scalar first), sign chosen so that w_e ≥ 0; q_e is the true attitude seen
@@ -315,12 +322,16 @@ def mission_metrics(
     t_ref = _unit(s["guidance.reference_tangent"])
     axial = np.sum((p - s["guidance.reference_position"]) * t_ref, axis=1)
     radial = s["plant.radial_offset"]
+    d_ref = p - s["guidance.reference_position"]
+    path = np.linalg.norm(d_ref - np.sum(d_ref * t_ref, axis=1)[:, None] * t_ref, axis=1)
     a1, a2 = offset_azimuth(p, s["plant.centerline"], travel_tangent(s["plant.tangent"], t_ref))
     for suffix, mask in (("", None), ("_cruise", moving)):
         m[f"axial_error_rms{suffix}_mm"] = _scale(_rms(axial, mask), 1e3)
         m[f"axial_error_max{suffix}_mm"] = _scale(_amax(axial, mask), 1e3)
         m[f"radial_error_rms{suffix}_mm"] = _scale(_rms(radial, mask), 1e3)
         m[f"radial_error_max{suffix}_mm"] = _scale(_amax(radial, mask), 1e3)
+        m[f"radial_path_error_rms{suffix}_mm"] = _scale(_rms(path, mask), 1e3)
+        m[f"radial_path_error_max{suffix}_mm"] = _scale(_amax(path, mask), 1e3)
     m["axial_error_mean_mm"] = float(np.mean(axial)) * 1e3
     k = int(np.argmax(radial))
     m["radial_error_azimuth_at_max_deg"] = float(np.degrees(np.arctan2(a2[k], a1[k])))
@@ -468,6 +479,7 @@ def spec_sheet(metrics: Mapping[str, Any]) -> list[dict[str, str]]:
         ("3", "Maximum speed", _fmt(g("max_speed_m_s")), "m/s"),
         ("4", "Axial positional tracking error, RMS / max (cruise)", f"{_fmt(g('axial_error_rms_mm'))} / {_fmt(g('axial_error_max_mm'))} ({_fmt(g('axial_error_rms_cruise_mm'))} / {_fmt(g('axial_error_max_cruise_mm'))})", "± mm"),
         ("5", "Radial positional tracking error ±r, RMS / max (cruise)", f"{_fmt(g('radial_error_rms_mm'))} / {_fmt(g('radial_error_max_mm'))} ({_fmt(g('radial_error_rms_cruise_mm'))} / {_fmt(g('radial_error_max_cruise_mm'))})", "± mm"),
+        ("5", "Radial error from the reference path (bend line in bends), RMS / max (cruise)", f"{_fmt(g('radial_path_error_rms_mm'))} / {_fmt(g('radial_path_error_max_mm'))} ({_fmt(g('radial_path_error_rms_cruise_mm'))} / {_fmt(g('radial_path_error_max_cruise_mm'))})", "± mm"),
         ("5", "Radial error ±θ: azimuth at max; mean offset and its azimuth", f"{_fmt(g('radial_error_azimuth_at_max_deg'))}°; {_fmt(g('radial_bias_mm'))} mm at {_fmt(g('radial_bias_azimuth_deg'))}°", "deg (0 crown, 90 right)"),
         ("6", f"Attitude tracking error RMS ({axes})", triple("rms"), "± deg"),
         ("6", f"Attitude tracking error max ({axes})", triple("max"), "± deg"),
