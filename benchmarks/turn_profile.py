@@ -5,8 +5,10 @@ Usage: .venv/bin/python benchmarks/turn_profile.py [--members 8] [--duration S] 
 
 VARIANT is ``old`` (the set-point stepped to the next heading at a turn in place — a profile of
 3600 °/s and 10⁶ °/s² — and a vertical pipe's roll axis taken at once, ``roll_axes`` without
-progress: the guidance before 2026-12-24) or ``RATE,ACCEL`` (°/s, °/s²: the turn profile's
-limits, with the roll spread over the vertical run, as shipped). Every variant flies the same
+progress, and the surge loop closed while turning: the guidance before 2026-12-24) or
+``RATE,ACCEL[,HOLD]`` (°/s, °/s²: the turn profile's limits, with the roll spread over the
+vertical run; HOLD 1 (default, as shipped) or 0: the surge loop's feedback held while turning,
+``turn_surge_hold``). Every variant flies the same
 ``--members`` plants (±10 % damping and added mass, `perturbed_plant_params`) with the same
 sensor-noise keys (common random numbers), all variants in ONE vmapped batch: the guidance's
 parameters are per member. ``--duration`` (s, default the mission's scan length) cuts the run
@@ -31,7 +33,8 @@ from mauv.mission import runner
 from mauv.mission.reference import roll_axes
 from mauv.sim.runner import simulate_batch
 
-KEYS = ("radial_error_rms_mm", "radial_error_max_mm", "attitude_roll_error_rms_deg", "attitude_pitch_error_rms_deg",
+KEYS = ("radial_error_rms_mm", "radial_error_max_mm", "radial_path_error_rms_mm", "radial_path_error_max_mm",
+        "attitude_roll_error_rms_deg", "attitude_pitch_error_rms_deg",
         "attitude_yaw_error_rms_deg", "contact_count")
 
 
@@ -41,9 +44,11 @@ def variant_params(guidance, spec: str):
         ref = guidance.reference
         heading = np.asarray(ref.tangent) * np.asarray(ref.heading_sign)[:, None]
         return replace(guidance, turn_rate=np.asarray(np.radians(3600.0)), turn_accel=np.asarray(np.radians(1e6)),
+                       turn_surge_hold=np.asarray(0.0),
                        reference=replace(ref, roll_axis=roll_axes(heading, np.asarray(ref.leg))))
-    rate, accel = (float(x) for x in spec.split(","))
-    return replace(guidance, turn_rate=np.asarray(np.radians(rate)), turn_accel=np.asarray(np.radians(accel)))
+    rate, accel, *hold = (float(x) for x in spec.split(","))
+    return replace(guidance, turn_rate=np.asarray(np.radians(rate)), turn_accel=np.asarray(np.radians(accel)),
+                   turn_surge_hold=np.asarray(hold[0] if hold else 1.0))
 
 
 def main() -> None:

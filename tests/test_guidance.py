@@ -322,8 +322,8 @@ def _trapezoid(t, angle, rate, accel):
 def _turn_at_corner(step_fn, params, lag=1):
     """Arrive at the corner of :func:`_corner_reference` and turn there with a vehicle whose
     attitude is the set-point of ``lag`` updates before. Returns the rows per update (set-point
-    quaternion, rate feed-forward, turning flag, the vehicle's attitude, surge set-point) and the
-    block's state after the release."""
+    quaternion, rate feed-forward, turning flag, the vehicle's attitude, surge set-point, surge
+    hold) and the block's state after the release."""
     state = BLOCK.init(params, None)
     corner = np.array([1.0, 0.0, 0.0])
     state, out = step_fn(params, state, corner - [0.3, 0, 0], _heading_q(EX), jnp.array([0.2, 0, 0]))
@@ -334,7 +334,7 @@ def _turn_at_corner(step_fn, params, lag=1):
         state, out = step_fn(params, state, corner, q, jnp.array([0.0, 0, 0]))
         history.append(out["attitude_setpoint"])
         rows.append((np.asarray(out["attitude_setpoint"]), np.asarray(out["rate_feedforward"]),
-                     float(out["turning"]), np.asarray(q), float(out["surge_setpoint"])))
+                     float(out["turning"]), np.asarray(q), float(out["surge_setpoint"]), float(out["surge_hold"])))
         if not rows[-1][2]:
             break
     return rows, state
@@ -343,8 +343,8 @@ def _turn_at_corner(step_fn, params, lag=1):
 def test_turn_in_place_follows_a_rate_and_acceleration_limited_profile(step_fn):
     """At a 90° corner the set-point's heading slews along the trapezoid of ω_max = 120 °/s and
     a = 240 °/s² (closed form: 0.5 s up, 0.25 s at 120 °/s, 0.5 s down) — not a step —, level,
-    surge 0, with the rate feed-forward equal to the set-point's own angular velocity (the
-    rotation between consecutive set-points over the period); the stop is released only after
+    surge 0 and the surge loop held, with the rate feed-forward equal to the set-point's own angular
+    velocity (the rotation between consecutive set-points over the period); the stop is released only after
     the profile has arrived and the heading is within 2°, and the block then follows the next leg."""
     ref, ey = _corner_reference()
     params = _params(ref)
@@ -355,7 +355,7 @@ def test_turn_in_place_follows_a_rate_and_acceleration_limited_profile(step_fn):
     np.testing.assert_allclose(x_sp[:, 2], 0.0, atol=1e-12)
     turning = np.array([r[2] for r in rows])
     assert turning[:-1].all() and not turning[-1]
-    assert all(r[4] == 0.0 for r in rows[:-1])
+    assert all(r[4] == 0.0 and r[5] == 1.0 for r in rows[:-1]) and rows[-1][5] == 0.0
     # the discrete profile against the continuous trapezoid (update k ends at t = (k + 1) h)
     truth = np.array([_trapezoid((k + 1) * h, math.pi / 2, math.radians(120), math.radians(240)) for k in range(len(psi))])
     assert np.max(np.abs(psi - truth)) < math.radians(1.5)
@@ -376,7 +376,7 @@ def test_turn_in_place_follows_a_rate_and_acceleration_limited_profile(step_fn):
     # a vehicle that lags the set-point by 0.3 s is still turning when the profile has arrived
     rows_lag, _ = _turn_at_corner(step_fn, params, lag=15)
     assert len(rows_lag) > len(rows)
-    for _, _, turning_flag, q, _ in rows_lag[len(rows) - 1:-1]:  # from the profile's arrival on
+    for _, _, turning_flag, q, _, _ in rows_lag[len(rows) - 1:-1]:  # from the profile's arrival on
         heading = np.asarray(quat.rotate(jnp.asarray(q), jnp.asarray(EX)))
         assert turning_flag == 1.0 and np.degrees(np.arccos(np.clip(heading @ ey, -1, 1))) >= 2.0 - 1e-9
     assert rows_lag[-1][2] == 0.0
@@ -385,6 +385,9 @@ def test_turn_in_place_follows_a_rate_and_acceleration_limited_profile(step_fn):
     _, out = step_fn(params, state, corner + [0, 0.05, 0], _heading_q(ey), jnp.array([0.05, 0, 0]))
     assert float(out["progress"]) == pytest.approx(1.05, abs=1e-9)
     assert np.allclose(out["reference_tangent"], ey) and float(out["surge_setpoint"]) > 0.0
+    # without turn_surge_hold the surge loop stays closed while turning
+    rows_closed, _ = _turn_at_corner(step_fn, _params(ref, turn_surge_hold=False))
+    assert len(rows_closed) == len(rows) and all(r[5] == 0.0 for r in rows_closed)
     # nonsense limits are named
     for key, value in (("turn_rate_deg_s", 0.0), ("turn_rate_deg_s", np.nan), ("turn_accel_deg_s2", -60.0),
                        ("turn_accel_deg_s2", np.inf)):

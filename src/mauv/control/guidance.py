@@ -56,7 +56,11 @@ Law, per update (period h = 1/rate_hz):
    the top; its angular velocity ψ̇ ẑ + θ̇ ŷ_level is the rate feed-forward while turning
    (a step of the set-point asked the attitude loop for a 180° error at once: 0.8 s of saturated
    yaw and most of a mission's yaw tracking error). The stop is released once the profile has
-   arrived and the attitude error is below ``stop_attitude_tol``; surge 0 meanwhile. With
+   arrived and the attitude error is below ``stop_attitude_tol``; surge 0 meanwhile, and with
+   ``turn_surge_hold`` the output ``surge_hold`` = 1 asks the surge loop for its feed-forward
+   alone (:mod:`mauv.control.surge`): its feedback on the noisy velocity estimate pushed the
+   hull sideways as its nose swept across the pipe, 7 mm/s of sideslip after the lab's 180°
+   turn. With
    ``stop_dwell`` > 0 it first holds the stop point (surge k_hold d) that long, so it turns at
    rest. The last sample's stop ends the mission (``done`` = 1, ``phase`` = 2). A
    reference sample's own ``lookahead`` (> 0, e.g. on a bend's chords) replaces Δ there.
@@ -127,7 +131,8 @@ class GuidanceParams:
     while it still moves slides sideways, it has no sway force to stop that); ``arrival_std`` /
     ``arrival_search`` (m: the confirmed arrival of a ``confirm_arrival`` block, module docstring,
     item 4); ``turn_rate`` (rad/s) / ``turn_accel`` (rad/s²): the turn in place's slew limits
-    (item 4); ``dt`` (s, the block period).
+    (item 4); ``turn_surge_hold`` (1 / 0: hold the surge loop's feedback while turning in place, or
+    not; item 4); ``dt`` (s, the block period).
     """
 
     reference: Any
@@ -156,6 +161,7 @@ class GuidanceParams:
     arrival_search: Array = 1.0
     turn_rate: Array = math.radians(120.0)
     turn_accel: Array = math.radians(240.0)
+    turn_surge_hold: Array = 1.0
 
 
 def guidance_params(reference, *, hull_radius: float, rate_hz: float = 50.0, lookahead: float = 0.1,
@@ -168,7 +174,7 @@ def guidance_params(reference, *, hull_radius: float, rate_hz: float = 50.0, loo
                     slowdown_filter: float = 1.0, cross_track_damping: float = 0.0,
                     rate_feedforward: float = 0.0, stop_dwell: float = 0.0, arrival_std: float = 0.02,
                     arrival_search: float = 1.0, turn_rate_deg_s: float = 120.0,
-                    turn_accel_deg_s2: float = 240.0) -> GuidanceParams:
+                    turn_accel_deg_s2: float = 240.0, turn_surge_hold: bool = True) -> GuidanceParams:
     """:class:`GuidanceParams` with the documented defaults; every value checked (ValueError names it)."""
     reverse_lookahead = lookahead if reverse_lookahead is None else reverse_lookahead
     values = dict(hull_radius=hull_radius, rate_hz=rate_hz, lookahead=lookahead, reverse_lookahead=reverse_lookahead,
@@ -200,7 +206,8 @@ def guidance_params(reference, *, hull_radius: float, rate_hz: float = 50.0, loo
                           slowdown_filter=f(slowdown_filter), cross_track_damping=f(cross_track_damping),
                           rate_feedforward=f(rate_feedforward), dt=f(1.0 / rate_hz), stop_dwell=f(stop_dwell),
                           arrival_std=f(arrival_std), arrival_search=f(arrival_search),
-                          turn_rate=f(np.radians(turn_rate_deg_s)), turn_accel=f(np.radians(turn_accel_deg_s2)))
+                          turn_rate=f(np.radians(turn_rate_deg_s)), turn_accel=f(np.radians(turn_accel_deg_s2)),
+                          turn_surge_hold=f(1.0 if turn_surge_hold else 0.0))
 
 
 @pytree_dataclass
@@ -503,6 +510,7 @@ def guidance_step(params: GuidanceParams, state: GuidanceState, position, attitu
         "phase": jnp.where(done, 2.0, ref.leg[jb]),
         "done": jnp.where(done, 1.0, 0.0),
         "turning": jnp.where(turning & ~release, 1.0, 0.0),
+        "surge_hold": jnp.where(turning & ~release & ~done, params.turn_surge_hold, 0.0),
         "heading_error": alpha,
         "rate_feedforward": omega_ff,
         "searching": jnp.where(searching & ~done, 1.0, 0.0),
@@ -532,7 +540,8 @@ class GuidanceBlock(Block):
     zeros), ``wrench`` (6, zeros: the world forces are the plant's), ``progress`` (m),
     ``reference_position`` (3), ``reference_tangent`` (3), ``cross_track`` (3, NED m),
     ``speed_limit`` (m/s, the commanded speed magnitude), ``phase`` (0 out, 1 return, 2 done),
-    ``done`` (0/1), ``turning`` (0/1, turning in place at a stop), ``heading_error`` (rad, body x to
+    ``done`` (0/1), ``turning`` (0/1, turning in place at a stop), ``surge_hold`` (0/1: the surge
+    loop's feedback held while turning, ``turn_surge_hold``), ``heading_error`` (rad, body x to
     the desired direction); with ``confirm_arrival`` also ``searching`` (0/1, creeping on to
     confirm the arrival) and ``arrival_confirmed`` (0/1, the estimate's largest position σ within
     ``arrival_std``).

@@ -10,6 +10,13 @@ the feed-forward is the surge row of the vehicle model at the reference speed u_
 
 (restoring force along x: (W − B) sin θ for a non-neutral hull). Gains from
 :func:`mauv.control.tuning.place_pid` on the surge axis model linearised at the trim speed.
+
+**Hold** (``hold`` > 0.5, guidance's ``surge_hold``: a turn in place): the output is the
+feed-forward at u_r = 0 alone, X = g₁(q), and the integrator is frozen. While the hull turns its
+body x sweeps through the pipe's cross-section, so any surge force becomes a sideways push in
+the pipe; the feedback on a noisy velocity estimate (≈ 10 mm/s RMS in the lab mission) asked
+for ±0.1 N there, and its impulse over the lab's 180° turn (−15 mN·s across the chamber, seed 0)
+was the hull's 7 mm/s sideslip after it (docs/mission.md, guidance item 4).
 """
 
 from __future__ import annotations
@@ -20,7 +27,7 @@ import jax.numpy as jnp
 
 from mauv.control.mixer import thrust_limits
 from mauv.control.rate import PIDParams, PIDState, advance_speeds, pid_init, pid_step, reference_step, wrench_limits
-from mauv.core.pytree import pytree_dataclass
+from mauv.core.pytree import pytree_dataclass, replace
 from mauv.vehicle.damping import damping_force
 from mauv.vehicle.hydrostatics import restoring_forces
 from mauv.vehicle.params import VehicleParams
@@ -49,8 +56,8 @@ def surge_init(p: SurgeParams) -> PIDState:
     return pid_init(p.pid)
 
 
-def surge_step(p: SurgeParams, s: PIDState, surge_setpoint, velocity, rates, attitude, battery_voltage):
-    """One surge-loop update → (state, X (N), reference speed (m/s))."""
+def surge_step(p: SurgeParams, s: PIDState, surge_setpoint, velocity, rates, attitude, battery_voltage, hold=0.0):
+    """One surge-loop update → (state, X (N), reference speed (m/s)); ``hold`` as in the module docstring."""
     sp = jnp.clip(jnp.where(jnp.isfinite(surge_setpoint), surge_setpoint, 0.0), -p.max_speed, p.max_speed)
     sp = jnp.reshape(sp, (1,))
     velocity = jnp.where(jnp.isfinite(velocity), velocity, 0.0)
@@ -62,4 +69,7 @@ def surge_step(p: SurgeParams, s: PIDState, surge_setpoint, velocity, rates, att
     r0, r1, r_dot, y0, _ = refs
     ff = surge_feedforward(p.model, 0.5 * (r0 + r1)[0], r_dot[0], attitude)
     state, force, _ = pid_step(p.pid, s, sp, refs, velocity[:1], jnp.reshape(ff, (1,)), lower[:1], upper[:1])
-    return state, force[0], y0[0]
+    held = jnp.where(jnp.isfinite(hold), hold, 0.0) > 0.5
+    rest = jnp.clip(surge_feedforward(p.model, 0.0, 0.0, attitude), lower[0], upper[0])
+    state = replace(state, integral=jnp.where(held, s.integral, state.integral))
+    return state, jnp.where(held, rest, force[0]), y0[0]

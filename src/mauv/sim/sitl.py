@@ -89,7 +89,8 @@ class SetpointSource(Block):
     """Guidance / joystick source: linearly interpolated set-points of a :class:`SetpointSchedule`.
 
     Outputs ``attitude_setpoint`` (4, body→NED), ``surge_setpoint`` (m/s), ``stick`` (4), the
-    plant's external ``wrench`` (6, zero: open water) and ``rate_feedforward`` (3, zero).
+    plant's external ``wrench`` (6, zero: open water), ``rate_feedforward`` (3, zero) and
+    ``surge_hold`` (0: the surge loop always closed).
     """
 
     inputs: ClassVar[tuple[str, ...]] = ()
@@ -105,7 +106,7 @@ class SetpointSource(Block):
         stick = jnp.stack([interp(params.stick[:, i]) for i in range(4)])
         return state, {"attitude_setpoint": quat.from_euler(euler[0], euler[1], euler[2]),
                        "surge_setpoint": interp(params.surge), "stick": stick, "wrench": jnp.zeros(6),
-                       "rate_feedforward": jnp.zeros(3)}
+                       "rate_feedforward": jnp.zeros(3), "surge_hold": jnp.zeros(())}
 
 
 def schedule(name: str) -> tuple[SetpointSchedule, np.ndarray]:
@@ -149,6 +150,7 @@ SITL_SOURCES = {
     "guidance_attitude": "guidance.attitude_setpoint",
     "guidance_surge": "guidance.surge_setpoint",
     "guidance_rate_feedforward": "guidance.rate_feedforward",
+    "guidance_surge_hold": "guidance.surge_hold",
 }
 
 
