@@ -13,8 +13,10 @@ vertical run; HOLD 1 (default, as shipped) or 0: the surge loop's feedback held 
 sensor-noise keys (common random numbers), all variants in ONE vmapped batch: the guidance's
 parameters are per member. ``--duration`` (s, default the mission's scan length) cuts the run
 short, e.g. 160 s ends after the turn at the target. Per variant one JSON line: per member the
-mission metrics (radial RMS / max, attitude RMS per axis, contacts; over what was flown) and the
-radial maximum in the 35 s after the target's turn began; and their medians.
+mission metrics (radial RMS / max, attitude RMS per axis, contacts; over what was flown), the
+radial maximum in the 35 s after the target's turn began (which includes the next bend), the
+hull's true speed across the exit heading at the turn's release and the radial maximum in the
+3 s after it (still in the chamber: what the turn itself leaves); and their medians.
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ import numpy as np
 
 import mauv  # noqa: F401  (float64, one CPU device per core)
 from mauv.bench import machine_info
+from mauv.core import quaternion as quat
 from mauv.core.pytree import replace
 from mauv.mission import runner
 from mauv.mission.reference import roll_axes
@@ -79,8 +82,17 @@ def main() -> None:
             radial = np.asarray(run.signals["plant.radial_offset"]) * 1e3
             row = {k: run.metrics[k] for k in KEYS}
             if turning.any():
-                t0 = t[int(np.argmax(turning))]
+                i0 = int(np.argmax(turning))
+                t0 = t[i0]
                 row["radial_max_after_turn_mm"] = float(np.max(radial[(t >= t0) & (t < t0 + 35.0)]))
+                i1 = i0 + int(np.argmax(~turning[i0:]))  # the release
+                # the hull's sideslip as it leaves the turn: its true velocity across the exit heading
+                q = np.array(run.signals["plant.attitude"][i1])
+                v_ned = np.asarray(quat.rotate(q, np.array(run.signals["plant.velocity"][i1, :3])))
+                tan = np.asarray(run.signals["guidance.reference_tangent"][i1])
+                tan = tan / np.linalg.norm(tan)
+                row["lateral_speed_at_release_mm_s"] = float(np.linalg.norm(v_ned - (v_ned @ tan) * tan) * 1e3)
+                row["radial_max_3s_after_release_mm"] = float(np.max(radial[(t >= t[i1]) & (t < t[i1] + 3.0)]))
             rows.append(row)
         medians = {k: float(np.median([r[k] for r in rows if k in r])) for k in rows[0]}
         print(json.dumps({"benchmark": "turn_profile", "variant": spec, "members": per, "duration_s": duration,
