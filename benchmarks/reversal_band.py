@@ -1,12 +1,13 @@
 #!/usr/bin/env python
 """The rotors' reversal band on the lab mission, with common random numbers.
 
-Usage: .venv/bin/python benchmarks/reversal_band.py [--members 8] BAND ...
+Usage: .venv/bin/python benchmarks/reversal_band.py [--members 8] [--duration S] BAND ...
 
 BAND is the spin-direction hysteresis of :func:`mauv.control.rate.reversal_hysteresis` in N
 (the controller file's ``rate.reversal_band_n``; r1 ships 0.1). Every band flies the same
 ``--members`` plants (±10 % damping and added mass, ``perturbed_plant_params``) with the same
-sensor-noise keys, all bands in ONE vmapped batch (the rate block's parameters are per member).
+sensor-noise keys, all bands in ONE vmapped batch (the rate block's parameters are per member);
+``--duration`` (s, default the mission's scan length) cuts the run short.
 Per band one JSON line: per member the mission metrics below and the throttle reversals per second
 (sign changes of each rotor's logged throttle beyond ±0.02, summed over the rotors: the 50 Hz log,
 so a lower bound on the 250 Hz commands), and their medians.
@@ -17,15 +18,12 @@ from __future__ import annotations
 import argparse
 import json
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
 import mauv  # noqa: F401  (float64, one CPU device per core)
 from mauv.bench import machine_info
 from mauv.core.pytree import replace
 from mauv.mission import runner
-from mauv.sim.runner import simulate_batch
 
 KEYS = ("contact_count", "radial_error_rms_mm", "radial_error_max_mm", "radial_path_error_rms_mm",
         "attitude_roll_error_rms_deg", "attitude_pitch_error_rms_deg", "attitude_yaw_error_rms_deg", "energy_used_j")
@@ -47,18 +45,12 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("bands", nargs="+", type=float)
     ap.add_argument("--members", type=int, default=8)
+    ap.add_argument("--duration", type=float, default=None)
     args = ap.parse_args()
     mission = runner.prepare_mission("lab")
     per, bands = args.members, args.bands
-    params = dict(mission.params)
-    plants, _ = runner.perturbed_plant_params(mission, per, 0.1, 0)
-    params["plant"] = jax.tree_util.tree_map(lambda a: np.concatenate([np.asarray(a)] * len(bands)), plants)
     rate = [replace(mission.params["rate"], reversal_band=np.asarray(b)) for b in bands]
-    params["rate"] = jax.tree_util.tree_map(lambda *a: np.stack([np.asarray(x) for x in a for _ in range(per)]), *rate)
-    shared = [b.name for b in mission.system.blocks if b.name not in ("plant", "rate")]
-    keys = jnp.concatenate([jax.random.split(jax.random.PRNGKey(0), per)] * len(bands))
-    result = simulate_batch(runner._branch_free(mission.system), params, mission.duration_s, keys,
-                            log_every=runner._log_every(mission), shared=shared)
+    result = runner.fly_variants(mission, per, "rate", rate, duration=args.duration)
     for v, band in enumerate(bands):
         rows = []
         for j in range(per):

@@ -24,8 +24,6 @@ from __future__ import annotations
 import argparse
 import json
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
 import mauv  # noqa: F401  (float64, one CPU device per core)
@@ -34,7 +32,6 @@ from mauv.core import quaternion as quat
 from mauv.core.pytree import replace
 from mauv.mission import runner
 from mauv.mission.reference import roll_axes
-from mauv.sim.runner import simulate_batch
 
 KEYS = ("radial_error_rms_mm", "radial_error_max_mm", "radial_path_error_rms_mm", "radial_path_error_max_mm",
         "attitude_roll_error_rms_deg", "attitude_pitch_error_rms_deg",
@@ -63,16 +60,8 @@ def main() -> None:
     mission = runner.prepare_mission("lab")
     per, variants = args.members, args.variants
     duration = mission.duration_s if args.duration is None else args.duration
-    params = dict(mission.params)
-    plants, factors = runner.perturbed_plant_params(mission, per, 0.1, 0)
-    params["plant"] = jax.tree_util.tree_map(lambda a: np.concatenate([np.asarray(a)] * len(variants)), plants)
     guidance = [variant_params(mission.params["guidance"], v) for v in variants]
-    params["guidance"] = jax.tree_util.tree_map(lambda *a: np.stack([np.asarray(x) for x in a for _ in range(per)]),
-                                                *guidance)
-    shared = [b.name for b in mission.system.blocks if b.name not in ("plant", "guidance")]
-    keys = jnp.concatenate([jax.random.split(jax.random.PRNGKey(0), per)] * len(variants))
-    result = simulate_batch(runner._branch_free(mission.system), params, duration, keys,
-                            log_every=runner._log_every(mission), shared=shared)
+    result = runner.fly_variants(mission, per, "guidance", guidance, duration=duration)
     for v, spec in enumerate(variants):
         rows = []
         for j in range(per):

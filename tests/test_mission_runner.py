@@ -271,3 +271,25 @@ def test_chord_bends_keep_the_predicted_clearance_by_the_worlds_wall_query():
     # 4 bends × 9 vertices per leg, plus the target's reversal
     assert len(dup) == 2 * 4 * 9 + 1
     assert np.all(np.asarray(ref.curvature)[:n] == 0.0)  # no arc left
+
+
+def test_fly_variants_flies_every_variant_on_the_same_plants_and_noise(tmp_path):
+    """Common random numbers: two identical variants give bit-identical members plant by plant,
+    while the plants (and their noise keys) differ from one another; the plant block cannot be a
+    variant."""
+    import numpy as np
+
+    from mauv.core.pytree import replace
+    from mauv.mission.runner import fly_variants
+
+    world = tmp_path / "short.toml"
+    world.write_text(SHORT_PIPE)
+    m = prepare_mission(world)
+    rate = replace(m.params["rate"], reversal_band=np.asarray(0.1))
+    result = fly_variants(m, 2, "rate", [rate, rate], duration=0.5)
+    pos = np.asarray(result.signals["plant.position"])
+    assert pos.shape[0] == 4 and np.all(np.isfinite(pos))
+    np.testing.assert_array_equal(pos[:2], pos[2:])
+    assert np.max(np.abs(pos[0] - pos[1])) > 0.0
+    with pytest.raises(ValueError, match="'plant'"):
+        fly_variants(m, 2, "plant", [m.params["plant"]])

@@ -14,9 +14,10 @@ the feed-forward is the surge row of the vehicle model at the reference speed u_
 **Hold** (``hold`` > 0.5, guidance's ``surge_hold``: a turn in place): the output is the
 feed-forward at u_r = 0 alone, X = g₁(q), and the integrator is frozen. While the hull turns its
 body x sweeps through the pipe's cross-section, so any surge force becomes a sideways push in
-the pipe; the feedback on a noisy velocity estimate (≈ 10 mm/s RMS in the lab mission) asked
-for ±0.1 N there, and its impulse over the lab's 180° turn (−15 mN·s across the chamber, seed 0)
-was the hull's 7 mm/s sideslip after it (docs/mission.md, guidance item 4).
+the pipe. The feedback on a noisy velocity estimate (≈ 10 mm/s RMS in the lab mission) swung
+the thrust set-point by ±0.1 N there, and the thrusters' surge impulse over the lab's 180° turn
+(−15 mN·s across the chamber, seed 0) was the hull's 7.5 mm/s of sideslip after it
+(docs/mission.md, guidance item 4).
 """
 
 from __future__ import annotations

@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 
@@ -355,6 +356,29 @@ def perturbed_plant_params(mission: Mission, n: int, spread: float, seed: int):
     base = mission.params["plant"]
     world = jax.tree_util.tree_map(lambda x: np.broadcast_to(np.asarray(x), (n, *np.shape(x))).copy(), base.world)
     return replace(base, vehicle=plants, world=world), factors
+
+
+def fly_variants(mission: Mission, members: int, block: str, variants, *, duration: float | None = None,
+                 spread: float = 0.1, seed: int = 0):
+    """Fly every parameter set in ``variants`` (for the block named ``block``, e.g. "guidance" or
+    "rate") on the same ``members`` plants (:func:`perturbed_plant_params`) with the same
+    sensor-noise keys — common random numbers, so that the variants differ by their parameters
+    alone — all in one vmapped batch. Returns the ``SimResult``: member v·members + j is variant v
+    on plant j. ``duration`` (s) defaults to the mission's scan length."""
+    from mauv.sim.runner import simulate_batch
+
+    if block == "plant" or block not in mission.params:
+        raise ValueError(f"fly_variants: block {block!r}: allowed {', '.join(k for k in mission.params if k != 'plant')}")
+    n = len(variants)
+    params = dict(mission.params)
+    plants, _ = perturbed_plant_params(mission, members, spread, seed)
+    params["plant"] = jax.tree_util.tree_map(lambda a: np.concatenate([np.asarray(a)] * n), plants)
+    params[block] = jax.tree_util.tree_map(lambda *a: np.stack([np.asarray(x) for x in a for _ in range(members)]),
+                                           *variants)
+    shared = [b.name for b in mission.system.blocks if b.name not in ("plant", block)]
+    keys = jnp.concatenate([jax.random.split(jax.random.PRNGKey(seed), members)] * n)
+    return simulate_batch(_branch_free(mission.system), params, mission.duration_s if duration is None else duration,
+                          keys, log_every=_log_every(mission), shared=shared)
 
 
 def _branch_free(system):
