@@ -47,6 +47,8 @@ def variant_params(guidance, spec: str):
                        turn_surge_hold=np.asarray(0.0),
                        reference=replace(ref, roll_axis=roll_axes(heading, np.asarray(ref.leg))))
     rate, accel, *hold = (float(x) for x in spec.split(","))
+    if len(hold) > 1 or (hold and hold[0] not in (0.0, 1.0)):
+        raise SystemExit(f"turn_profile: variant {spec!r}: HOLD must be 0 or 1 (RATE,ACCEL[,HOLD])")
     return replace(guidance, turn_rate=np.asarray(np.radians(rate)), turn_accel=np.asarray(np.radians(accel)),
                    turn_surge_hold=np.asarray(hold[0] if hold else 1.0))
 

@@ -393,6 +393,8 @@ def test_turn_in_place_follows_a_rate_and_acceleration_limited_profile(step_fn):
                        ("turn_accel_deg_s2", np.inf)):
         with pytest.raises(ValueError, match=f"{key} = {value}: must be a finite number > 0"):
             _params(ref, **{key: value})
+    with pytest.raises(ValueError, match="turn_surge_hold = 'no': allowed True or False"):
+        _params(ref, turn_surge_hold="no")
 
 
 def test_a_reversal_turns_about_the_vertical():

@@ -293,3 +293,7 @@ def test_fly_variants_flies_every_variant_on_the_same_plants_and_noise(tmp_path)
     assert np.max(np.abs(pos[0] - pos[1])) > 0.0
     with pytest.raises(ValueError, match="'plant'"):
         fly_variants(m, 2, "plant", [m.params["plant"]])
+    with pytest.raises(ValueError, match="members = 0"):
+        fly_variants(m, 0, "rate", [rate])
+    with pytest.raises(ValueError, match="0 variants"):
+        fly_variants(m, 2, "rate", [])

@@ -194,6 +194,8 @@ def guidance_params(reference, *, hull_radius: float, rate_hz: float = 50.0, loo
             raise ValueError(f"guidance: {key} = {value}: must be a finite number ≥ 0")
     if not 0.0 <= min_speed_factor <= 1.0:
         raise ValueError(f"guidance: min_speed_factor = {min_speed_factor}: allowed 0 … 1")
+    if not isinstance(turn_surge_hold, (bool, np.bool_)):
+        raise ValueError(f"guidance: turn_surge_hold = {turn_surge_hold!r}: allowed True or False")
     f = lambda x: np.asarray(float(x))  # noqa: E731
     return GuidanceParams(reference=reference, lookahead=f(lookahead), reverse_lookahead=f(reverse_lookahead),
                           integral_gain=f(integral_gain),

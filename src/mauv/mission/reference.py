@@ -55,8 +55,9 @@ class Reference:
     target (the last outbound sample: ``position[target_index]`` is the arrival point, inset from an
     open-end target); ``cruise_speed`` m/s (the outbound cap); ``roll_axis`` (K, 3) the body y
     axis the attitude set-point turns to where the hull points within 30° of the vertical, from
-    the entry pipe's level axis to the exit pipe's along a vertical run (see :func:`roll_axes`); ``lookahead`` (K,) m the line-of-sight lookahead on that sample (0: the
-    guidance's own; None: 0 everywhere).
+    the entry pipe's level axis to the exit pipe's along a vertical run (see :func:`roll_axes`);
+    ``lookahead`` (K,) m the line-of-sight lookahead on that sample (0: the guidance's own; None:
+    0 everywhere).
     """
 
     s: Array
@@ -358,6 +359,14 @@ def _leg(network, route, segments, nodes, spacing: float, junction_stop: bool, h
 
 
 #: |x · down| above which a heading counts as near-vertical (30° from the vertical).
+def travel_times(s, speed, min_speed: float) -> np.ndarray:
+    """Cumulative time (s) to fly the samples at arc lengths ``s`` (m) at the profile ``speed``
+    (m/s, floored at ``min_speed``): t_k = Σ Δs_i / v̄_i with v̄_i the mean of the floored speeds
+    at both ends of segment i (trapezoidal in speed); t_0 = 0."""
+    v = np.maximum(np.asarray(speed, float), min_speed)
+    return np.concatenate([[0.0], np.cumsum(np.diff(np.asarray(s, float)) / (0.5 * (v[1:] + v[:-1])))])
+
+
 NEAR_VERTICAL = math.cos(math.radians(30.0))
 
 
@@ -386,6 +395,8 @@ def roll_axes(headings, leg, progress=None, rolling=None) -> np.ndarray:
     y = np.where(norm[:, None] > 1e-12, y / np.where(norm > 1e-12, norm, 1.0)[:, None], np.array([0.0, 1.0, 0.0]))
     out = y.copy()
     leg = np.asarray(leg)
+    progress = None if progress is None else np.asarray(progress, float)
+    rolling = None if rolling is None else np.asarray(rolling, bool)
     for value in np.unique(leg):
         idx = np.flatnonzero(leg == value)
         # maximal runs of near-vertical samples within the leg: [a, b] positions in idx
@@ -400,11 +411,11 @@ def roll_axes(headings, leg, progress=None, rolling=None) -> np.ndarray:
             if before is None or after is None or progress is None:
                 out[run] = y[after if after is not None else before]
                 continue
-            s_run = np.asarray(progress, float)[np.r_[before, run, after]]
+            s_run = progress[np.r_[before, run, after]]
             lo, hi = s_run[0], s_run[-1]
-            if rolling is not None and np.any(np.asarray(rolling)[run]):
-                free = run[np.asarray(rolling)[run]]
-                lo, hi = float(np.asarray(progress)[free[0]]), float(np.asarray(progress)[free[-1]])
+            if rolling is not None and np.any(rolling[run]):
+                free = run[rolling[run]]
+                lo, hi = progress[free[0]], progress[free[-1]]
             f = np.clip((s_run[1:-1] - lo) / max(hi - lo, 1e-12), 0.0, 1.0)
             f = f * f * (3.0 - 2.0 * f)
             phi0 = math.atan2(y[before, 1], y[before, 0])
@@ -521,8 +532,7 @@ def build_reference(network, route, *, cruise_speed: float = 0.3, bend_speed: fl
     # the straight vertical pipe, not in the bends into and out of it (the lab's drop: 90° over
     # 1.01 m and 5.2 s, peak 26 °/s; spread over the bends' near-vertical parts too, the A/B of
     # docs/mission.md had more contacts)
-    travel_time = np.concatenate([[0.0], np.cumsum(np.diff(s) / np.maximum(0.5 * (speed[1:] + speed[:-1]), 0.01))])
-    roll_axis = roll_axes(heading[:, None] * tans, leg, travel_time, rolling=curv <= 0)
+    roll_axis = roll_axes(heading[:, None] * tans, leg, travel_times(s, speed, 0.01), rolling=curv <= 0)
     lookahead = np.where(np.array([k == "chord" for k in kinds]), float(chord_lookahead), 0.0)
     return Reference(s=padded(s), position=padded(pts), tangent=padded(tans), heading_sign=padded(heading),
                      roll_axis=padded(roll_axis), lookahead=padded(lookahead),

@@ -175,11 +175,10 @@ def travel_time_estimate(reference) -> float:
     """Seconds to fly ``reference`` at its speed profile (floored at :data:`MIN_SPEED_M_S`) plus, per
     stop, :data:`STOP_ALLOWANCE_S` and :data:`TURN_ALLOWANCE_S_PER_RAD` times the angle the body x
     axis turns there (12 s for a half turn), and :data:`START_ALLOWANCE_S`."""
+    from mauv.mission.reference import travel_times
+
     n = int(reference.n)
-    s = np.asarray(reference.s)[:n]
-    v = np.maximum(np.asarray(reference.speed)[:n], MIN_SPEED_M_S)
-    ds = np.diff(s)
-    travel = float(np.sum(ds / (0.5 * (v[1:] + v[:-1]))))
+    travel = float(travel_times(np.asarray(reference.s)[:n], np.asarray(reference.speed)[:n], MIN_SPEED_M_S)[-1])
     stops = np.flatnonzero(np.asarray(reference.stop)[:n - 1] > 0.5)
     body_x = np.asarray(reference.heading_sign)[:n, None] * np.asarray(reference.tangent)[:n]
     turn = np.arccos(np.clip(np.sum(body_x[stops] * body_x[stops + 1], axis=1), -1.0, 1.0))
@@ -369,6 +368,8 @@ def fly_variants(mission: Mission, members: int, block: str, variants, *, durati
 
     if block == "plant" or block not in mission.params:
         raise ValueError(f"fly_variants: block {block!r}: allowed {', '.join(k for k in mission.params if k != 'plant')}")
+    if members < 1 or not variants:
+        raise ValueError(f"fly_variants: members = {members} (allowed ≥ 1) and {len(variants)} variants (allowed ≥ 1)")
     n = len(variants)
     params = dict(mission.params)
     plants, _ = perturbed_plant_params(mission, members, spread, seed)

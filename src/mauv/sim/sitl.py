@@ -140,17 +140,14 @@ def is_manual(scenario: str) -> bool:
     return scenario in _STICK_ROWS
 
 
-#: Signal names of the estimator outputs the controller reads (see the module docstring).
+#: Signal names of the estimator outputs the controller reads (see the module docstring); the
+#: guidance's set-points keep the names of :data:`mauv.control.modes.DEFAULT_SOURCES`.
 SITL_SOURCES = {
     "attitude": "ekf.attitude",
     "rates": "ekf.rates",
     "velocity": "nav.velocity",
     "battery_voltage": "telemetry.battery_voltage",
     "stick": "guidance.stick",
-    "guidance_attitude": "guidance.attitude_setpoint",
-    "guidance_surge": "guidance.surge_setpoint",
-    "guidance_rate_feedforward": "guidance.rate_feedforward",
-    "guidance_surge_hold": "guidance.surge_hold",
 }
 
 
