@@ -15,6 +15,13 @@ Process model (one IMU period Δt; ω̂, q̂ from the attitude EKF; rotor speeds
     ḃ = w_b              (random walk, the suite's accelerometer bias walk)
     ṗ = R(q̂) ν₁
 
+plus a white process noise w on ν̇₁ (``model_noise``, m/s²/√Hz). The accelerometer's h below does
+not contain w, so w is a velocity random walk only the fixes see; every real acceleration the
+model misses reaches the accelerometer and belongs in d. Hence w is small (0.01, about twice the
+accelerometer update's own white-noise density): at 0.05 it set the lab mission's velocity error
+(≈ 10 mm/s RMS, the fix-limited steady state of a 0.05 random walk against 3 mm fixes at 25 Hz)
+and with it the noise of the surge and line-of-sight commands (docs/estimation.md, "Model").
+
 a_m is evaluated with the plant's own functions (:func:`mauv.vehicle.plant.plant_derivative`;
 thesis eq. 5.40, Fossen 2011 eq. 7.190), so the estimator's model is the plant model, not a copy.
 Its Jacobian J = ∂a_m/∂ν₁ comes from ``jax.jacfwd``. Discretisation: x ← x + f(x)Δt,
@@ -160,7 +167,7 @@ class PipeDragModel:
 class VelocityTuning:
     """Tuning of :class:`VelocityEstimator` (see :class:`VelocityEstimatorParams`)."""
 
-    model_noise: float = 0.05
+    model_noise: float = 0.01
     disturbance_std_m_s2: float = 0.3
     disturbance_tau_s: float = 0.5
     accel_floor_m_s2: float = 0.05
