@@ -331,3 +331,14 @@ def test_accelerometer_gate_skips_an_impulse_but_not_a_lasting_change(truth, r1_
     assert abs(held["velocity"][k + m + 50, 0] - ref["velocity"][k + m + 50, 0]) > 0.02
     with pytest.raises(ValueError, match="accel_gate_nis"):
         VelocityEstimator("velocity", accel_gate_nis=-1.0)
+
+
+def test_model_noise_is_per_body_axis_and_rejects_nonsense_by_name(r1_params):
+    # a number sets all three axes, three numbers set u, v, w in turn
+    assert np.allclose(velocity_params(r1_params, imu_rate_hz=RATE, accel_noise=ACCEL_NOISE,
+                                       tuning=VelocityTuning(model_noise=0.02)).model_noise, [0.02] * 3)
+    p = velocity_params(r1_params, imu_rate_hz=RATE, accel_noise=ACCEL_NOISE, tuning=VelocityTuning())
+    assert np.allclose(p.model_noise, VelocityTuning().model_noise) and np.shape(p.model_noise) == (3,)
+    for bad in (0.0, -0.01, math.nan, (0.05, 0.01), (0.05, 0.01, -1.0), "0.01"):
+        with pytest.raises(ValueError, match="model_noise="):
+            VelocityTuning(model_noise=bad)

@@ -15,12 +15,16 @@ Process model (one IMU period Δt; ω̂, q̂ from the attitude EKF; rotor speeds
     ḃ = w_b              (random walk, the suite's accelerometer bias walk)
     ṗ = R(q̂) ν₁
 
-plus a white process noise w on ν̇₁ (``model_noise``, m/s²/√Hz). The accelerometer's h below does
-not contain w, so w is a velocity random walk only the fixes see; every real acceleration the
-model misses reaches the accelerometer and belongs in d. Hence w is small (0.01, about twice the
-accelerometer update's own white-noise density): at 0.05 it set the lab mission's velocity error
-(≈ 10 mm/s RMS, the fix-limited steady state of a 0.05 random walk against 3 mm fixes at 25 Hz)
-and with it the noise of the surge and line-of-sight commands (docs/estimation.md, "Model").
+plus a white process noise w on ν̇₁ (``model_noise``, m/s²/√Hz per body axis). The
+accelerometer's h below does not contain w, so w is a velocity random walk only the fixes see;
+a real acceleration the model misses reaches the accelerometer and belongs in d. Across the hull
+(v, w) it is small, 0.01 (about twice the accelerometer update's own white-noise density): at 0.05
+it set the lab mission's lateral velocity error (≈ 10 mm/s RMS, the fix-limited steady state of a
+0.05 random walk against 3 mm fixes at 25 Hz), the position estimate followed each fix, and the
+line-of-sight commands carried that noise (docs/estimation.md, "Process noise"). On surge it stays
+0.05: the model's thrust–drag balance is its least certain part (a hull sliding on a bend's wall
+is slower than the model), and with 0.01 there the along fixes of a dead-reckoned (structured-light)
+estimate corrected the surge too little — the elbow test's odometry error after the bend doubled.
 
 a_m is evaluated with the plant's own functions (:func:`mauv.vehicle.plant.plant_derivative`;
 thesis eq. 5.40, Fossen 2011 eq. 7.190), so the estimator's model is the plant model, not a copy.
@@ -126,7 +130,7 @@ class VelocityEstimatorParams:
     Sensor facts: ``imu_mount`` (4), ``lever_arm`` (3, m), ``gravity`` (m/s²), ``imu_dt`` (s),
     ``accel_noise`` (m/s²/√Hz), ``accel_bias_walk`` (m/s²/√s), ``accel_bias_std0`` (m/s², the suite's
     turn-on 1σ), ``depth_lever_arm`` (3, m), ``depth_noise`` (m, 1σ), ``position_noise`` (m, 1σ).
-    Tuning: ``model_noise`` (m/s²/√Hz, white error of ν̇₁), ``disturbance_std`` (m/s², σ_d),
+    Tuning: ``model_noise`` (3, m/s²/√Hz, white error of ν̇₁ per body axis), ``disturbance_std`` (m/s², σ_d),
     ``disturbance_tau`` (s, τ_d), ``accel_floor`` (m/s²), initial 1σ ``velocity_std0`` (m/s) and
     ``position_std0`` (m). ``pipe``: an optional :class:`PipeDragModel` — the vehicle flies in a
     pipe, whose blockage drag the model then includes (None: open water).
@@ -167,7 +171,8 @@ class PipeDragModel:
 class VelocityTuning:
     """Tuning of :class:`VelocityEstimator` (see :class:`VelocityEstimatorParams`)."""
 
-    model_noise: float = 0.01
+    #: white noise on ν̇₁ per body axis (u, v, w), m/s²/√Hz (module docstring); a number sets all three
+    model_noise: float | tuple[float, float, float] = (0.05, 0.01, 0.01)
     disturbance_std_m_s2: float = 0.3
     disturbance_tau_s: float = 0.5
     accel_floor_m_s2: float = 0.05
@@ -175,11 +180,12 @@ class VelocityTuning:
     position_std0_m: float = 10.0
 
     def __post_init__(self) -> None:
-        bad = [
-            f"{k}={v!r} must be a positive finite number"
-            for k, v in vars(self).items()
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0)
-        ]
+        positive = lambda v: isinstance(v, (int, float)) and math.isfinite(v) and v > 0  # noqa: E731
+        bad = [f"{k}={v!r} must be a positive finite number" for k, v in vars(self).items()
+               if k != "model_noise" and not positive(v)]
+        noise = self.model_noise
+        if not (positive(noise) or (isinstance(noise, (tuple, list)) and len(noise) == 3 and all(map(positive, noise)))):
+            bad.insert(0, f"model_noise={noise!r} must be a positive finite number or three of them (u, v, w)")
         if bad:
             raise ValueError("VelocityTuning: " + "; ".join(bad))
 
@@ -221,7 +227,7 @@ def velocity_params(
         depth_lever_arm=f(depth_lever_arm),
         depth_noise=f(depth_noise),
         position_noise=f(position_noise),
-        model_noise=f(tuning.model_noise),
+        model_noise=f(np.broadcast_to(np.asarray(tuning.model_noise, dtype=float), (3,))),
         disturbance_std=f(tuning.disturbance_std_m_s2),
         disturbance_tau=f(tuning.disturbance_tau_s),
         accel_floor=f(tuning.accel_floor_m_s2),
@@ -433,7 +439,7 @@ class VelocityEstimator(Block):
             [rot * dt, z3, z3, eye3],
         ])
         qn = jnp.concatenate([
-            jnp.full(3, p.model_noise**2 * dt),
+            jnp.broadcast_to(p.model_noise**2 * dt, (3,)),
             jnp.full(3, p.disturbance_std**2 * (1.0 - decay**2)),
             jnp.full(3, p.accel_bias_walk**2 * dt),
             jnp.full(3, 1e-12),
