@@ -19,8 +19,8 @@ plus a white process noise w on ν̇₁ (``model_noise``, m/s²/√Hz per body a
 accelerometer's h below does not contain w, so w is a velocity random walk only the fixes see;
 a real acceleration the model misses reaches the accelerometer and belongs in d. Across the hull
 (v, w) it is small, 0.01 (about twice the accelerometer update's own white-noise density): at 0.05
-it set the lab mission's lateral velocity error (≈ 10 mm/s RMS, the fix-limited steady state of a
-0.05 random walk against 3 mm fixes at 25 Hz), the position estimate followed each fix, and the
+it set the lab mission's lateral velocity error (1σ ≈ 20 mm/s, the fix-limited steady state of a
+0.05 random walk against 3 mm fixes at 25 Hz; 10 mm/s RMS measured), the estimate followed each fix, and the
 line-of-sight commands carried that noise (docs/estimation.md, "Process noise"). On surge it stays
 0.05: the model's thrust–drag balance is its least certain part (a hull sliding on a bend's wall
 is slower than the model), and with 0.01 there the along fixes of a dead-reckoned (structured-light)
@@ -184,7 +184,8 @@ class VelocityTuning:
         bad = [f"{k}={v!r} must be a positive finite number" for k, v in vars(self).items()
                if k != "model_noise" and not positive(v)]
         noise = self.model_noise
-        if not (positive(noise) or (isinstance(noise, (tuple, list)) and len(noise) == 3 and all(map(positive, noise)))):
+        triple = isinstance(noise, (tuple, list)) and len(noise) == 3 and all(map(positive, noise))
+        if not (positive(noise) or triple):
             bad.insert(0, f"model_noise={noise!r} must be a positive finite number or three of them (u, v, w)")
         if bad:
             raise ValueError("VelocityTuning: " + "; ".join(bad))
