@@ -198,6 +198,15 @@ def test_perception_localisation_swaps_in_the_structured_light_fix():
     assert c["position.estimate_attitude"] == "ekf.attitude" and c["nav.position"] == "position.position"
     assert c["position.estimate_attitude_std"] == "ekf.attitude_std"
     assert not sitl.controller_inputs_from_plant(m.system)
+    # the dead-reckoned estimate keeps the larger lateral process noise (docs/perception.md), the
+    # in-pipe fix flies the estimator's default
+    import numpy as np
+
+    from mauv.estimation.velocity import VelocityTuning
+    from mauv.mission.runner import PERCEPTION_MODEL_NOISE
+
+    assert np.allclose(m.params["nav"].model_noise, PERCEPTION_MODEL_NOISE)
+    assert np.allclose(prepare_mission("straight", "r1").params["nav"].model_noise, VelocityTuning().model_noise)
     with pytest.raises(ValueError, match="allowed in-pipe, suite, perception"):
         prepare_mission("straight", "r1", localisation="sonar")
 

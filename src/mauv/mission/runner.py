@@ -49,6 +49,13 @@ IN_PIPE_FIX = {"rate_hz": 25.0, "noise_m": 0.003, "latency_s": 0.04, "dropout_pr
 #: 1σ (m) — the fix's measured radial scatter at σ = 0.5 px is ≈ 0.3–0.55 mm (the solver's
 #: accuracy carried to the body origin, 85 mm behind the camera).
 PERCEPTION_FIX_NOISE_M = 0.0006
+#: The velocity estimator's white noise on ν̇₁ (u, v, w; m/s²/√Hz) in a perception mission: 0.05 on
+#: every axis, not the default's 0.01 across the hull (docs/estimation.md, "Process noise"). With
+#: the default the lab perception mission did worse (common random numbers, four plants: contacts
+#: 601 against 253.5, radial RMS 13.6 against 9.5 mm, home missed by 11.6 against 4.3 m; 0/4
+#: complete either way) — between the rings' fixes the estimate trusted a lateral model that the
+#: wall contacts break.
+PERCEPTION_MODEL_NOISE = (0.05, 0.05, 0.05)
 PERCEPTION_RIG = "r1_pipe"
 LOCALISATION = ("in-pipe", "suite", "perception")
 LOG_RATE_HZ = 50.0
@@ -277,6 +284,7 @@ def prepare_mission(
     pipe = PipeDragModel(hydro=plant_params.world.hydro, radius=np.asarray(route_radius))
     params = {**params, "nav": replace(params["nav"], pipe=pipe)}
     if localisation == "perception":
+        params["nav"] = replace(params["nav"], model_noise=np.asarray(PERCEPTION_MODEL_NOISE, dtype=float))
         system, params = _with_structured_light(system, params, network, p0)
     assert not sitl.controller_inputs_from_plant(system), "a controller or estimator reads the plant's state"
     log_period = 1.0 / LOG_RATE_HZ
