@@ -20,8 +20,10 @@ accelerometer's h below does not contain w, so w is a velocity random walk only 
 a real acceleration the model misses reaches the accelerometer and belongs in d. Across the hull
 (v, w) it is small, 0.01 (about twice the accelerometer update's own white-noise density): at 0.05
 it set the lab mission's lateral velocity error (1σ ≈ 20 mm/s, the fix-limited steady state of a
-0.05 random walk against 3 mm fixes at 25 Hz; 10 mm/s RMS measured), the estimate followed each fix, and the
-line-of-sight commands carried that noise (docs/estimation.md, "Process noise"). On surge it stays
+0.05 random walk against 3 mm fixes at 25 Hz; 10 mm/s RMS measured), the estimate followed each
+fix, and the line-of-sight commands carried that noise (docs/estimation.md, "Process noise").
+A perception mission keeps 0.05 on every axis (:data:`mauv.mission.runner.PERCEPTION_MODEL_NOISE`).
+On surge it stays
 0.05: the model's thrust–drag balance is its least certain part (a hull sliding on a bend's wall
 is slower than the model), and with 0.01 there the along fixes of a dead-reckoned (structured-light)
 estimate corrected the surge too little — the elbow test's odometry error after the bend doubled.

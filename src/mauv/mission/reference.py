@@ -358,7 +358,6 @@ def _leg(network, route, segments, nodes, spacing: float, junction_stop: bool, h
     return (np.array(pts), np.array(tans), np.array(rad), np.array(curv), kinds, np.array(stops))
 
 
-#: |x · down| above which a heading counts as near-vertical (30° from the vertical).
 def travel_times(s, speed, min_speed: float) -> np.ndarray:
     """Cumulative time (s) to fly the samples at arc lengths ``s`` (m) at the profile ``speed``
     (m/s, floored at ``min_speed``): t_k = Σ Δs_i / v̄_i with v̄_i the mean of the floored speeds
@@ -367,6 +366,7 @@ def travel_times(s, speed, min_speed: float) -> np.ndarray:
     return np.concatenate([[0.0], np.cumsum(np.diff(np.asarray(s, float)) / (0.5 * (v[1:] + v[:-1])))])
 
 
+#: |x · down| above which a heading counts as near-vertical (30° from the vertical).
 NEAR_VERTICAL = math.cos(math.radians(30.0))
 
 
