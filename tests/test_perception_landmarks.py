@@ -279,3 +279,24 @@ def test_a_landmark_far_from_the_estimate_is_not_used(lab):
     assert np.sum(out["along_reason"] & lm.FAR_FROM_ESTIMATE) >= 20
     _, near = _frames(lab, "main_1", 1, 0.05, 5.60, 96, est_shift=-0.9)
     assert near["along_valid"].sum() >= 20
+
+
+def test_an_estimate_ahead_into_the_expander_cone_keeps_the_straights_bore(lab):
+    """The slow approach (0.05 m/s, σ = 0.5 px) to main_5's end at the lab's expander cone (80 →
+    150 mm over 0.35 m) with the estimate 0.25 / 0.35 m AHEAD of the truth: the estimated camera
+    centre is then in the cone, nearer the chamber's straight than main_5's. Every fix is main_5's
+    end, within its bracket of the true arc length, and the end is measured as often as with an
+    estimate 0.15 m ahead. (Before, the rings were solved on the nearest straight's bore — the
+    chamber's 150 mm: with the estimate 0.25 m ahead a frame matched the chamber's far end, 3.25 m
+    from the truth (a 0.7 m false landmark in a lab perception mission), and from 0.3 m ahead the
+    end was never measured.)"""
+    i5, _ = _prim(lab, "main_5")
+    counts = []
+    for shift in (0.15, 0.25, 0.35):
+        s_true, out = _frames(lab, "main_5", 1, 0.05, 3.55, 150, sigma_px=0.5, est_shift=shift)
+        ok = out["along_valid"]
+        assert np.all(out["primitive"][ok] == i5), shift
+        err = out["along_s"][ok] - s_true[ok]
+        assert np.all(np.abs(err) <= math.sqrt(3.0) * out["along_std"][ok] + 1e-3), (shift, err)
+        counts.append(int(ok.sum()))
+    assert counts[0] >= 5 and counts[1] == counts[0] and counts[2] == counts[0], counts

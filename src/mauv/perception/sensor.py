@@ -44,10 +44,12 @@ One camera frame (every 1/rate_hz s)
    unproject, :func:`mauv.perception.pose_study.pixel_noise`), so the angular noise has the
    fisheye's local, anisotropic scale. Cropped rings give partial arcs that the solver flags
    (PARTIAL_ARC, TOO_FEW_POINTS).
-3. *Pose.* The solver assumes the bore r₀ of the map's straight nearest the ESTIMATED camera
-   centre ``p̂ + R(q̂) t_bc``. :func:`~mauv.perception.pose_pipe.pipe_pose` (fixed iteration
-   counts), initial axis the previous frame's axis when that frame was reliable (else the mean
-   projector axis) → camera-frame pipe axis, radial offset, ``reliable``/``reason``.
+3. *Pose.* The solver assumes the bore r₀ of the map's straight the ESTIMATED camera centre
+   ``p̂ + R(q̂) t_bc`` is in; where it is in none (a cone, a bend, past an end), the bore of the
+   last reliable pose (the nearest straight there may be the next bore's).
+   :func:`~mauv.perception.pose_pipe.pipe_pose` (fixed iteration counts), initial axis the
+   previous frame's axis when that frame was reliable (else the mean projector axis) →
+   camera-frame pipe axis, radial offset, ``reliable``/``reason``.
    :func:`~mauv.perception.pose_pipe.pipe_pose_body` gives the BODY ORIGIN's radial offset from the
    measured axis in body axes, ``offset_b`` (its UNOBSERVABLE bit — roll in a vertical pipe — does
    not concern the offset and is ignored). A frame is lost with probability
@@ -435,14 +437,16 @@ def synthesise_rings(params: StructuredLightParams, p_true, q_true, key):
 class LandmarkMemory:
     """What the landmark measurement keeps between frames (:mod:`mauv.perception.landmarks`): the
     last reliable pipe pose (``pose_axis``, ``pose_centre`` camera frame, ``pose_cov`` 4×4, its
-    time ``pose_t`` s, ``pose_valid``) and the previous frame's generators (``visible``, ``seen``
-    (K, n), time ``t``, ``ok``: usable — it had a pose and made no along-pipe measurement)."""
+    time ``pose_t`` s, ``pose_valid``, and ``pose_radius`` m, the bore it was solved on) and the
+    previous frame's generators (``visible``, ``seen`` (K, n), time ``t``, ``ok``: usable — it had
+    a pose and made no along-pipe measurement)."""
 
     pose_axis: Array
     pose_centre: Array
     pose_cov: Array
     pose_t: Array
     pose_valid: Array
+    pose_radius: Array
     visible: Array
     seen: Array
     t: Array
@@ -454,7 +458,8 @@ def fresh_memory(params: StructuredLightParams) -> LandmarkMemory:
     K = int(np.shape(params.half_angle)[0])
     n = params.n_pts
     return LandmarkMemory(pose_axis=jnp.array([0.0, 0.0, 1.0]), pose_centre=jnp.zeros(3), pose_cov=jnp.zeros((4, 4)),
-                          pose_t=jnp.zeros(()), pose_valid=jnp.asarray(False), visible=jnp.zeros((K, n), bool),
+                          pose_t=jnp.zeros(()), pose_valid=jnp.asarray(False), pose_radius=jnp.zeros(()),
+                          visible=jnp.zeros((K, n), bool),
                           seen=jnp.zeros((K, n), bool), t=jnp.zeros(()), ok=jnp.asarray(False))
 
 
@@ -531,7 +536,12 @@ def measure(params: StructuredLightParams, p_true, q_true, p_est, q_est, axis0, 
     rows = geom.rows
     clr_all = geo.primitive_clearances(geom, c_est)["clearance"]
     is_straight = rows.kind == geo.STRAIGHT
-    r_map = rows.r0[jnp.argmax(jnp.where(is_straight, clr_all, -jnp.inf))]  # the nearest straight's bore
+    # the bore the rings are solved on (module docstring, step 3): an estimate 0.25 m ahead into the
+    # lab's expander cone is nearer the chamber than main_5, and the rings on main_5 solved on the
+    # chamber's 150 mm bore matched the chamber's far end (a 0.7 m false landmark in a mission)
+    clr_straight = jnp.where(is_straight, clr_all, -jnp.inf)
+    r_near = rows.r0[jnp.argmax(clr_straight)]
+    r_map = jnp.where((jnp.max(clr_straight) >= 0.0) | ~memory.pose_valid, r_near, memory.pose_radius)
 
     b, ring, mask, reason_w, _ = synthesise_rings(params, p_true, q_true, key)
     # in a bend (the estimated camera centre's nearest primitive is an arc) the cone–torus pose,
@@ -656,6 +666,7 @@ def measure(params: StructuredLightParams, p_true, q_true, p_est, q_est, axis0, 
     new_memory = LandmarkMemory(
         pose_axis=axis_p, pose_centre=centre_p, pose_cov=jnp.where(have_pose, cov_p, 0.0),
         pose_t=jnp.where(pose_now, t, memory.pose_t), pose_valid=pose_now | memory.pose_valid,
+        pose_radius=jnp.where(pose_now, r_map, memory.pose_radius),
         visible=visible, seen=seen, t=t, ok=usable & ~along,
     )
     return {
