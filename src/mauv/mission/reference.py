@@ -530,7 +530,7 @@ def build_reference(network, route, *, cruise_speed: float = 0.3, bend_speed: fl
 
     # the roll about a vertical pipe spread over its travel time (speeds floored at 1 cm/s) in
     # the straight vertical pipe, not in the bends into and out of it (the lab's drop: 90° over
-    # 1.01 m and 5.2 s, peak 26 °/s; spread over the bends' near-vertical parts too, the A/B of
+    # 1.01 m and 4.9–5.1 s, peak 27 °/s; spread over the bends' near-vertical parts too, the A/B of
     # docs/mission.md had more contacts)
     roll_axis = roll_axes(heading[:, None] * tans, leg, travel_times(s, speed, 0.01), rolling=curv <= 0)
     lookahead = np.where(np.array([k == "chord" for k in kinds]), float(chord_lookahead), 0.0)

@@ -64,10 +64,11 @@ LOG_RATE_HZ = 50.0
 #: (5–8° at 26 °/s in the lab's bends at 0.11 m/s), more than its nominal 3T = 0.18 s.
 GUIDANCE_TUNING: dict = {"attitude_lead": 0.3}
 #: Reference options of a mission (keys of :func:`mauv.mission.reference.build_reference`): bends
-#: at a_lat = 0.01 m/s², i.e. 0.049 m/s (yaw rate 12 °/s) in the 240 mm bends, so the yaw lag of
-#: the attitude loop stays ≈ 2° (0.11 m/s left 5–8°; the hull still grazes the outer wall of the
-#: bends at 0.049 m/s, docs/benchmarks.md "Pipe-network mission").
-REFERENCE_TUNING: dict = {"lateral_accel": 0.01}
+#: at a_lat = 0.02 m/s², i.e. 0.069 m/s (yaw rate 16.5 °/s) in the 240 mm bends. Measured with common
+#: random numbers on eight plants (docs/mission.md, "Bend speed"): 0.01 / 0.02 / 0.05 m/s² gave
+#: 99.5 / 99.5 / 141.5 contacts and 5.42 / 4.67 / 3.82 mm radial RMS (medians) — the hull grazes
+#: the outer wall at every bend speed; a faster bend spends less time there.
+REFERENCE_TUNING: dict = {"lateral_accel": 0.02}
 GUIDANCE_RATE_HZ = 50.0
 #: Travel-time allowances of the duration estimate (module docstring).
 MIN_SPEED_M_S = 0.05
