@@ -300,3 +300,23 @@ def test_an_estimate_ahead_into_the_expander_cone_keeps_the_straights_bore(lab):
         assert np.all(np.abs(err) <= math.sqrt(3.0) * out["along_std"][ok] + 1e-3), (shift, err)
         counts.append(int(ok.sum()))
     assert counts[0] >= 5 and counts[1] == counts[0] and counts[2] == counts[0], counts
+
+
+def test_an_estimate_past_the_tee_still_measures_the_branch_opening(lab):
+    """The slow approach to the lab's tee (main_2 → main_3 on one axis, σ = 0.5 px) with the
+    estimate 0.2 / 0.4 m AHEAD of the truth — past the node, in main_3, whose end ahead is 4.8 m
+    away. The branch opening just ahead of the true camera is measured as the joint BEHIND main_3's
+    start: as many fixes as with the estimate 0.2 m behind, each within its bracket of the truth (in
+    NED along the pipe, whichever straight names it). Before, nothing was measured from 0.2 m ahead
+    (the light lost into the branch was NOT_A_CUT for main_3's far end), and a perception mission
+    dead-reckoned on through the tee (0.41 m ahead, its σ 2.5 → 4.3 m)."""
+    _, p2 = _prim(lab, "main_2")
+    counts = []
+    for shift in (-0.2, 0.2, 0.4):
+        s_true, out = _frames(lab, "main_2", 1, 0.05, p2.length - 0.2, 120, sigma_px=0.5, est_shift=shift)
+        ok = out["along_valid"]
+        p_true = p2.origin + s_true[:, None] * p2.e1  # the body origin on the axis (its offset is radial)
+        err = (out["fix"][ok] - p_true[ok]) @ p2.e1
+        assert np.all(np.abs(err) <= math.sqrt(3.0) * out["along_std"][ok] + 1e-3), (shift, err)
+        counts.append(int(ok.sum()))
+    assert counts[0] >= 5 and counts[1] == counts[0] and counts[2] == counts[0], counts

@@ -52,7 +52,11 @@ The measurement (one frame)
    distance f lies at W_i(f) = o + (s_end + sgn f) e₁ + ρ_i; f*_i is the first f in the window
    [−:data:`WINDOW_BEFORE_M`, +:data:`WINDOW_AFTER_M`] where |clearance(W_i(f))| > τ (grid, then
    bisection: :func:`departure`). With the camera at forward position σ (negative before the end),
-   generator i is at f = σ + λ_i, so it is seen iff σ ≤ θ_i = f*_i − λ_i.
+   generator i is at f = σ + λ_i, so it is seen iff σ ≤ θ_i = f*_i − λ_i. Where the same
+   cylinder continues behind the straight's start (a tee on the main line),
+   :func:`mauv.perception.sensor.measure` also tries s_start = L − s_end in place of s_end when
+   the end ahead measures nothing: an estimate that ran past the node sits in the next straight
+   (docs/perception.md, "The joint behind").
 4. *Bracket.* Seen generators give σ ≤ θ_i, lost ones σ > θ_i: σ ∈ (lo, hi], lo = max of lost θ,
    hi = min of seen θ. When the previous frame made no measurement its constraints count too,
    shifted by the camera's travel Δ between the frames (from the ESTIMATED velocity): at 0.3 m/s

@@ -621,16 +621,29 @@ def measure(params: StructuredLightParams, p_true, q_true, p_est, q_est, axis0, 
     lost = jnp.any(visible & ~seen) | (prev_ok & jnp.any(memory.visible & ~memory.seen))
     rad_ned = lm.radial_ned(radial, axis_p, R_wc, e1, sgn)
 
-    def thresholds(_):
-        f_star = lm.departure(params.geometry, o, e1, s_end, sgn, rad_ned, params.consistency_m)
-        std = lm.level_sigma(params.apex_c, params.axis_c, params.half_angle, axis_p, centre_p, r_map, cov_p, n)
-        return f_star - level, std
+    # the joint BEHIND the estimate too, where the same cylinder continues behind the straight's
+    # start (a tee on the main line): an estimate that ran past the node is in the next straight,
+    # whose end ahead is metres away, while the light is lost into the branch just ahead of the
+    # true camera (mauv.perception.landmarks, step 3)
+    s_start = length - s_end
+    behind_axis = o + (s_start - sgn * lm.WINDOW_BEFORE_M) * e1
+    collinear = jnp.abs(geo.clearance(geom, behind_axis) - r_map) <= params.consistency_m
 
-    theta, theta_std = jax.lax.cond(usable & lost, thresholds,
-                                    lambda _: (jnp.zeros_like(level), jnp.zeros_like(level)), None)
+    def thresholds(_):
+        f_ahead = lm.departure(params.geometry, o, e1, s_end, sgn, rad_ned, params.consistency_m)
+        f_behind = lm.departure(params.geometry, o, e1, s_start, sgn, rad_ned, params.consistency_m)
+        std = lm.level_sigma(params.apex_c, params.axis_c, params.half_angle, axis_p, centre_p, r_map, cov_p, n)
+        return f_ahead - level, f_behind - level, std
+
+    zeros = jnp.zeros_like(level)
+    theta, theta_behind, theta_std = jax.lax.cond(usable & lost, thresholds, lambda _: (zeros, zeros, zeros), None)
     br = lm.bracket(theta, theta_std, visible, seen, memory.visible, memory.seen, prev_ok, shift, shift_std)
+    br_behind = lm.bracket(theta_behind, theta_std, visible, seen, memory.visible, memory.seen, prev_ok, shift,
+                           shift_std)
+    use_behind = collinear & ~br.ok & br_behind.ok
+    br = jax.tree.map(lambda ahead, behind: jnp.where(use_behind, behind, ahead), br, br_behind)
     axis_b = R_bc @ axis_p
-    s_body = s_end + sgn * br.value - sgn * (t_bc @ axis_b)
+    s_body = jnp.where(use_behind, s_start, s_end) + sgn * br.value - sgn * (t_bc @ axis_b)
     near = jnp.abs(s_body - (p_ref - o) @ e1) <= lm.MAX_OFFSET_M
     along = br.ok & usable & jnp.isfinite(s_body) & near
     along_reason = (jnp.where(usable, br.reason, 0) | jnp.where(have_pose, 0, lm.NO_POSE)
