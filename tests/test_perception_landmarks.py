@@ -287,9 +287,9 @@ def test_an_estimate_ahead_into_the_expander_cone_keeps_the_straights_bore(lab):
     centre is then in the cone, nearer the chamber's straight than main_5's. Every fix is main_5's
     end, within its bracket of the true arc length, and the end is measured as often as with an
     estimate 0.15 m ahead. (Before, the rings were solved on the nearest straight's bore — the
-    chamber's 150 mm: with the estimate 0.25 m ahead a frame matched the chamber's far end, 3.25 m
-    from the truth (a 0.7 m false landmark in a lab perception mission), and from 0.3 m ahead the
-    end was never measured.)"""
+    chamber's 150 mm: with the estimate 0.25 m ahead a frame matched the chamber's far end (a
+    0.67 m false landmark in a lab perception mission), and from 0.3 m ahead the end was never
+    measured.)"""
     i5, _ = _prim(lab, "main_5")
     counts = []
     for shift in (0.15, 0.25, 0.35):

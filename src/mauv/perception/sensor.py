@@ -538,7 +538,7 @@ def measure(params: StructuredLightParams, p_true, q_true, p_est, q_est, axis0, 
     is_straight = rows.kind == geo.STRAIGHT
     # the bore the rings are solved on (module docstring, step 3): an estimate 0.25 m ahead into the
     # lab's expander cone is nearer the chamber than main_5, and the rings on main_5 solved on the
-    # chamber's 150 mm bore matched the chamber's far end (a 0.7 m false landmark in a mission)
+    # chamber's 150 mm bore matched the chamber's far end (a 0.67 m false landmark in a mission)
     clr_straight = jnp.where(is_straight, clr_all, -jnp.inf)
     r_near = rows.r0[jnp.argmax(clr_straight)]
     r_map = jnp.where((jnp.max(clr_straight) >= 0.0) | ~memory.pose_valid, r_near, memory.pose_radius)
