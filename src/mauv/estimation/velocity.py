@@ -23,10 +23,10 @@ it set the lab mission's lateral velocity error (1σ ≈ 20 mm/s, the fix-limite
 0.05 random walk against 3 mm fixes at 25 Hz; 10 mm/s RMS measured), the estimate followed each
 fix, and the line-of-sight commands carried that noise (docs/estimation.md, "Process noise").
 A perception mission keeps 0.05 on every axis (:data:`mauv.mission.runner.PERCEPTION_MODEL_NOISE`).
-On surge it stays
-0.05: the model's thrust–drag balance is its least certain part (a hull sliding on a bend's wall
-is slower than the model), and with 0.01 there the along fixes of a dead-reckoned (structured-light)
-estimate corrected the surge too little — the elbow test's odometry error after the bend doubled.
+On surge it stays 0.05: the model's thrust–drag balance is its least certain part (a hull sliding
+on a bend's wall is slower than the model), and with 0.01 there the along fixes of a dead-reckoned
+(structured-light) estimate corrected the surge too little — the elbow test's odometry error after
+the bend doubled.
 
 a_m is evaluated with the plant's own functions (:func:`mauv.vehicle.plant.plant_derivative`;
 thesis eq. 5.40, Fossen 2011 eq. 7.190), so the estimator's model is the plant model, not a copy.
@@ -132,9 +132,9 @@ class VelocityEstimatorParams:
     Sensor facts: ``imu_mount`` (4), ``lever_arm`` (3, m), ``gravity`` (m/s²), ``imu_dt`` (s),
     ``accel_noise`` (m/s²/√Hz), ``accel_bias_walk`` (m/s²/√s), ``accel_bias_std0`` (m/s², the suite's
     turn-on 1σ), ``depth_lever_arm`` (3, m), ``depth_noise`` (m, 1σ), ``position_noise`` (m, 1σ).
-    Tuning: ``model_noise`` (3, m/s²/√Hz, white error of ν̇₁ per body axis), ``disturbance_std`` (m/s², σ_d),
-    ``disturbance_tau`` (s, τ_d), ``accel_floor`` (m/s²), initial 1σ ``velocity_std0`` (m/s) and
-    ``position_std0`` (m). ``pipe``: an optional :class:`PipeDragModel` — the vehicle flies in a
+    Tuning: ``model_noise`` (3, m/s²/√Hz, white error of ν̇₁ per body axis), ``disturbance_std``
+    (m/s², σ_d), ``disturbance_tau`` (s, τ_d), ``accel_floor`` (m/s²), initial 1σ
+    ``velocity_std0`` (m/s) and ``position_std0`` (m). ``pipe``: an optional :class:`PipeDragModel` — the vehicle flies in a
     pipe, whose blockage drag the model then includes (None: open water).
     """
 
