@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -19,7 +20,7 @@ import pytest
 import mauv  # noqa: F401  (float64)
 from mauv.core.block import Block
 from mauv.sim.log import read_parquet, read_parquet_metadata, write_parquet, write_summary_json
-from mauv.sim.runner import NONFINITE, SimulationDiverged, simulate, simulate_batch
+from mauv.sim.runner import NONFINITE, SimulationDiverged, StopRule, simulate, simulate_batch
 from mauv.sim.system import System, WiringError
 
 DT = 1e-3  # 1 kHz base tick
@@ -427,6 +428,95 @@ def test_batch_divergence_is_reported_per_member():
     assert len(first.time) == 30 and "t = 0.03 s" in first.failure_message()
     np.testing.assert_array_equal(first.signals["bad.x"], np.arange(30) // 10 + 1.0)
     assert result.member(1).failure_message() is None and len(result.member(1).time) == 100
+
+
+# --- early stop ------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Timer(Block):
+    """done = 1 from t ≥ t_done on."""
+
+    def init(self, params, key):
+        return ()
+
+    def step(self, params, state, inputs, t):
+        return (), {"done": jnp.where(t >= params["t_done"], 1.0, 0.0)}
+
+
+TIMED = System([Counter("clock"), Timer("timer", rate_hz=100.0)], {}, DT)
+# records every 10 ticks (10 ms), checked every 5 records (50 ms), 0.1 s kept after "done"
+STOP = StopRule("timer.done", after_s=0.1, check_every=5)
+
+
+def finished_records(t_done: float) -> int:
+    """Records of a run that stops by STOP, by hand: the checks fall at the ends of the segments,
+    t = 0.05 (g + 1) s, where the held output is the timer's update at the last multiple of 10 ms
+    before it; the run ends at the first segment end ≥ 0.1 s after the first check that saw it."""
+    seen = next(g for g in range(20) if 0.05 * (g + 1) - 0.01 >= t_done - 1e-12)  # timer at 100 Hz
+    return 5 * (seen + 1 + 2)  # two more segments of 0.05 s
+
+
+def test_stop_rule_ends_a_run_after_its_signal_and_the_hold():
+    result = simulate(TIMED, {"clock": None, "timer": {"t_done": 0.23}}, 1.0, KEY, log_every=10, stop=STOP)
+    n = finished_records(0.23)
+    assert n == 35
+    np.testing.assert_allclose(result.time, (np.arange(n) * 10 + 9) * DT)
+    # the counter counts every tick simulated (tick k logs k + 1) and nothing after the stop
+    np.testing.assert_array_equal(result.signals["clock.n"], np.arange(n) * 10 + 10)
+    assert int(result.final_states["clock"]) == n * 10
+    first_done = np.flatnonzero(result.signals["timer.done"] > 0.5)[0]
+    assert result.time[first_done] == pytest.approx(0.239)  # the timer's update at 0.23 s, held
+    # a check_every that does not divide the run's 100 records checks every 5 (the largest divisor ≤ 7)
+    odd = simulate(TIMED, {"clock": None, "timer": {"t_done": 0.23}}, 1.0, KEY, log_every=10,
+                   stop=StopRule("timer.done", after_s=0.1, check_every=7))
+    assert len(odd.time) == n
+    never = simulate(TIMED, {"clock": None, "timer": {"t_done": np.inf}}, 1.0, KEY, log_every=10, stop=STOP)
+    assert len(never.time) == 100 and int(never.final_states["clock"]) == 1000
+
+
+def test_stop_rule_ends_a_batch_when_every_member_has_finished():
+    t_done = np.array([0.23, 0.53, 0.08])
+    keys = jax.random.split(KEY, 3)
+    result = simulate_batch(TIMED, {"clock": None, "timer": {"t_done": t_done}}, 1.0, keys, log_every=10,
+                            stop=STOP, shared=("clock",))
+    n = finished_records(0.53)
+    assert result.signals["clock.n"].shape == (3, n)
+    # every member keeps simulating until the last one has finished
+    np.testing.assert_array_equal(result.signals["clock.n"], np.broadcast_to(np.arange(n) * 10 + 10, (3, n)))
+    np.testing.assert_array_equal(np.asarray(result.final_states["clock"]), [n * 10] * 3)
+    # one member that never finishes keeps the whole batch running; one that fails counts as finished
+    t_done[1] = np.inf
+    result = simulate_batch(TIMED, {"clock": None, "timer": {"t_done": t_done}}, 1.0, keys, log_every=10,
+                            stop=STOP, shared=("clock",))
+    assert len(result.time) == 100
+    failing = System([Counter("clock"), Timer("timer", rate_hz=100.0), Breaks("bad", rate_hz=100.0)], {}, DT)
+    params = {"clock": None, "timer": {"t_done": np.array([0.23, np.inf])}, "bad": {"t_nan": np.array([np.inf, 0.3])}}
+    result = simulate_batch(failing, params, 1.0, keys[:2], log_every=10, stop=STOP, shared=("clock",))
+    np.testing.assert_array_equal(result.status.failed, [False, True])
+    assert len(result.time) == finished_records(0.23)
+
+
+@pytest.mark.parametrize(
+    ("stop", "message"),
+    [
+        (StopRule("clocks.done"), "no block 'clocks'"),
+        (StopRule("timer.finished"), "block 'timer' has no output 'finished' (outputs: done)"),
+    ],
+)
+def test_stop_rule_errors_name_the_value(stop, message):
+    with pytest.raises(ValueError, match=re.escape(message)):
+        simulate(TIMED, {"clock": None, "timer": {"t_done": 0.2}}, 1.0, KEY, log_every=10, stop=stop)
+
+
+@pytest.mark.parametrize(("kwargs", "message"), [
+    ({"signal": "done"}, "signal = 'done': must be 'block.output'"),
+    ({"signal": "timer.done", "after_s": -1.0}, "after_s = -1.0"),
+    ({"signal": "timer.done", "check_every": 0}, "check_every = 0"),
+])
+def test_stop_rule_rejects_bad_fields(kwargs, message):
+    with pytest.raises(ValueError, match=re.escape(message)):
+        StopRule(**kwargs)
 
 
 # --- logs ------------------------------------------------------------------------------------

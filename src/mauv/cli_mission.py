@@ -62,13 +62,15 @@ def mission(
         fail(str(exc))
     console.print(f"[bold]mauv mission[/] {m.world.name}: {m.start} → {m.target} → {m.start} "
                   f"({m.route_length_m:.1f} m via {', '.join(m.route.nodes_out[1:-1]) or 'no nodes'}), design "
-                  f"{m.design_name}, {m.controller} control, {m.duration_s:.0f} s simulated")
+                  f"{m.design_name}, {m.controller} control, at most {m.duration_s:.0f} s simulated")
     start_wall = time.perf_counter()
     if batch:
         with _progress() as bar:
             task = bar.add_task(f"{batch} missions (vmapped)", total=m.duration_s)
             result = run_mission_batch(m, batch, seed=seed, spread=spread,
                                        progress=lambda t_s: bar.update(task, completed=t_s))
+            done_s = result["simulated_s_per_run"]
+            bar.update(task, total=done_s, completed=done_s)  # the batch ended when every mission had
         folder = write_batch_run(m, result, out)
         s = result["summary"]
         table = Table(title=f"{batch} missions, ±{spread:.0%} damping/added mass — {folder}")
@@ -89,6 +91,8 @@ def mission(
         with _progress() as bar:
             task = bar.add_task("simulating", total=m.duration_s)
             run = run_mission(m, seed=seed, progress=lambda t_s: bar.update(task, completed=t_s))
+            done_s = run.metrics["simulated_s"]
+            bar.update(task, total=done_s, completed=done_s)  # the run ended after the mission
     except SimulationDiverged as exc:
         from mauv.mission.runner import evaluate_run
 

@@ -7,6 +7,8 @@
 2. **Speed**: the real-time factor of the whole closed loop (plant with world forces, sensors,
    estimators, guidance, control) — simulated seconds per wall second of a second run with a new
    seed (the compiled scan is reused, so compilation is not counted; it is reported separately).
+   The runs end early, :data:`~mauv.mission.runner.HOLD_AFTER_DONE_S` after the mission
+   (``simulated_s``; ``scan_s`` is the longest they could have lasted).
    The benchmark runs in this process as the machine gives it; on a 2-core VM with other work the
    figure is a lower bound.
 3. **Batch** (``batch`` > 0): that many missions in one ``vmap`` with different seeds and ±10 %
@@ -43,9 +45,12 @@ def mission_benchmark(world: str = "lab", design: str = "r1", *, seed: int = 0, 
         "benchmark": "mission", "machine": machine_info(), "date": time.strftime("%Y-%m-%d"),
         "world": world, "design": design, "controller": controller, "localisation": localisation,
         "target": mission.target,
-        "route_length_m": mission.route_length_m, "simulated_s": mission.duration_s, "prepare_s": prepare_s,
-        "first_run_wall_s": first.wall_s, "compile_s_estimate": max(0.0, first.wall_s - second.wall_s),
-        "real_time_factor": mission.duration_s / second.wall_s,
+        "route_length_m": mission.route_length_m, "scan_s": mission.duration_s,
+        "simulated_s": second.metrics["simulated_s"], "prepare_s": prepare_s,
+        "first_run_wall_s": first.wall_s,
+        "compile_s_estimate": max(0.0, first.wall_s - second.wall_s * first.metrics["simulated_s"]
+                                  / second.metrics["simulated_s"]),
+        "real_time_factor": second.metrics["simulated_s"] / second.wall_s,
         "metrics": first.metrics, "acceptance": acceptance(first.metrics),
         "metrics_seed_plus_1": second.metrics, "acceptance_seed_plus_1": acceptance(second.metrics),
     }
@@ -59,6 +64,7 @@ def mission_benchmark(world: str = "lab", design: str = "r1", *, seed: int = 0, 
         s = b["summary"]
         out["batch"] = {"n": batch, "spread": spread, "wall_s": b["wall_s"],
                         "success_rate": s["success_rate"], "no_contact_rate": s["no_contact_rate"],
-                        "real_time_factor_batch": batch * mission.duration_s / b["wall_s"],
+                        "simulated_s_per_run": b["simulated_s_per_run"],
+                        "real_time_factor_batch": batch * b["simulated_s_per_run"] / b["wall_s"],
                         "metrics": s["metrics"], "diverged": int(np.sum([r.get("diverged", False) for r in b["runs"]]))}
     return out

@@ -24,7 +24,7 @@ def mission_setup(mission) -> dict:
     return {"world": mission.world.name, "world_source": str(mission.world.source), "design": mission.design_name,
             "start": mission.start, "target": mission.target, "controller": mission.controller,
             "route_out": list(route.nodes_out), "route_back": list(route.nodes_back),
-            "route_length_m": mission.route_length_m, "simulated_duration_s": mission.duration_s,
+            "route_length_m": mission.route_length_m, "scan_duration_s": mission.duration_s,
             "suite": str(mission.suite.source), **mission.options}
 
 

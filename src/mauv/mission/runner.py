@@ -15,10 +15,13 @@ plant; nothing but the sensors reads the plant's state.
 ``vmap`` with different noise seeds and each plant's damping and added mass scaled by
 U(1 − spread, 1 + spread) per axis (the controllers and estimators keep the nominal model).
 
-Duration. The scan length is static, so the run lasts :attr:`Mission.duration_s`: the reference's
-travel time (∫ ds / max(v, v_min)) plus an allowance per stop (a fixed part and one in
-proportion to the angle turned there), times a margin. After
-``guidance.done`` the vehicle holds its end point; the metrics use the log up to that moment.
+Duration. The scan length is static: at most :attr:`Mission.duration_s`, the reference's travel
+time (∫ ds / max(v, v_min)) plus an allowance per stop (a fixed part and one in proportion to the
+angle turned there), times a margin, rounded up to whole :data:`STOP_CHECK_S`. The run ends early
+(:attr:`Mission.stop`, :class:`mauv.sim.runner.StopRule`): checked every :data:`STOP_CHECK_S` of
+simulated time, it ends :data:`HOLD_AFTER_DONE_S` after ``guidance.done`` was first seen — a batch
+when every member is there. After ``guidance.done`` the vehicle holds its end point; the metrics
+use the log up to that moment, the idle current the hold too.
 """
 
 from __future__ import annotations
@@ -76,6 +79,11 @@ STOP_ALLOWANCE_S = 3.0
 TURN_ALLOWANCE_S_PER_RAD = 12.0 / math.pi
 DURATION_MARGIN = 1.3
 START_ALLOWANCE_S = 5.0
+#: The early stop (module docstring, "Duration"): how often the run checks ``guidance.done`` (s of
+#: simulated time) and how long the vehicle keeps station after it (s; the idle current is measured
+#: there as well as in the mission's own stops).
+STOP_CHECK_S = 1.0
+HOLD_AFTER_DONE_S = 10.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -101,6 +109,13 @@ class Mission:
     @property
     def route_length_m(self) -> float:
         return float(self.route.length)
+
+    @property
+    def stop(self):
+        """The early stop of the run (:class:`mauv.sim.runner.StopRule`, module docstring)."""
+        from mauv.sim.runner import StopRule
+
+        return StopRule("guidance.done", after_s=HOLD_AFTER_DONE_S, check_every=round(STOP_CHECK_S * LOG_RATE_HZ))
 
 
 def in_pipe_suite(suite, fix: dict | None = None):
@@ -288,8 +303,7 @@ def prepare_mission(
         params["nav"] = replace(params["nav"], model_noise=np.asarray(PERCEPTION_MODEL_NOISE, dtype=float))
         system, params = _with_structured_light(system, params, network, p0)
     assert not sitl.controller_inputs_from_plant(system), "a controller or estimator reads the plant's state"
-    log_period = 1.0 / LOG_RATE_HZ
-    duration = math.ceil(DURATION_MARGIN * travel_time_estimate(reference) / log_period) * log_period
+    duration = math.ceil(DURATION_MARGIN * travel_time_estimate(reference) / STOP_CHECK_S) * STOP_CHECK_S
     return Mission(world=network, design_name=str(design), design=spec, vehicle=vp, suite=sensors, ctrl=ctrl,
                    route=route, reference=reference, system=system, params=params, start=start, target=target,
                    controller=controller, duration_s=duration,
@@ -335,9 +349,15 @@ def evaluate_run(mission: Mission, result, wall_s: float) -> MissionRun:
                               reference_speed_nominal=float(ref.cruise_speed), events=events,
                               target_position=np.asarray(ref.position)[target_index],
                               home_position=np.asarray(ref.position)[n - 1], hold=hold)
-    metrics["simulated_s"] = float(result.time[-1]) if len(result.time) else 0.0
+    metrics["simulated_s"] = simulated_s(result)
     metrics["wall_s"] = wall_s
     return MissionRun(result=result, time=t, signals=signals, events=list(events), metrics=metrics, wall_s=wall_s)
+
+
+def simulated_s(result) -> float:
+    """Seconds a run simulated (its records × their period: shorter than the scan after an early
+    stop, :attr:`Mission.stop`)."""
+    return len(result.time) * result.log_every * result.system.base_dt
 
 
 def run_mission(mission: Mission, seed: int = 0, progress: Callable[[float], None] | None = None) -> MissionRun:
@@ -349,7 +369,7 @@ def run_mission(mission: Mission, seed: int = 0, progress: Callable[[float], Non
 
     start = _time.perf_counter()
     result = simulate(mission.system, mission.params, mission.duration_s, jax.random.PRNGKey(seed),
-                      log_every=_log_every(mission), progress=progress)
+                      log_every=_log_every(mission), progress=progress, stop=mission.stop)
     return evaluate_run(mission, result, _time.perf_counter() - start)
 
 
@@ -372,7 +392,8 @@ def fly_variants(mission: Mission, members: int, block: str, variants, *, durati
     "rate") on the same ``members`` plants (:func:`perturbed_plant_params`) with the same
     sensor-noise keys — common random numbers, so that the variants differ by their parameters
     alone — all in one vmapped batch. Returns the ``SimResult``: member v·members + j is variant v
-    on plant j. ``duration`` (s) defaults to the mission's scan length."""
+    on plant j. ``duration`` (s) defaults to the mission's scan length; the batch ends early when
+    every member is done (:attr:`Mission.stop`)."""
     from mauv.sim.runner import simulate_batch
 
     if block == "plant" or block not in mission.params:
@@ -388,7 +409,7 @@ def fly_variants(mission: Mission, members: int, block: str, variants, *, durati
     shared = [b.name for b in mission.system.blocks if b.name not in ("plant", block)]
     keys = jnp.concatenate([jax.random.split(jax.random.PRNGKey(seed), members)] * n)
     return simulate_batch(_branch_free(mission.system), params, mission.duration_s if duration is None else duration,
-                          keys, log_every=_log_every(mission), shared=shared)
+                          keys, log_every=_log_every(mission), shared=shared, stop=mission.stop)
 
 
 def _branch_free(system):
@@ -415,7 +436,7 @@ def run_mission_batch(mission: Mission, n: int, *, seed: int = 0, spread: float 
     keys = jax.random.split(jax.random.PRNGKey(seed), n)
     start = _time.perf_counter()
     result = simulate_batch(_branch_free(mission.system), params, mission.duration_s, keys,
-                            log_every=_log_every(mission), shared=shared, progress=progress)
+                            log_every=_log_every(mission), shared=shared, progress=progress, stop=mission.stop)
     wall = _time.perf_counter() - start
     runs = []
     failed = np.asarray(result.status.failed)
@@ -428,4 +449,4 @@ def run_mission_batch(mission: Mission, n: int, *, seed: int = 0, spread: float 
             run = evaluate_run(mission, member, wall / n)
             runs.append({**run.metrics, "diverged": False, "factors": factors[i].tolist()})
     return {"runs": runs, "summary": batch_summary(runs), "wall_s": wall, "n": n, "spread": spread, "seed": seed,
-            "simulated_s_per_run": mission.duration_s}
+            "simulated_s_per_run": simulated_s(result)}

@@ -23,6 +23,16 @@ failing update's state is kept, nothing updates afterwards. :func:`simulate` the
 :class:`SimulationDiverged` carrying the result truncated to the records logged before the
 failing tick; :func:`simulate_batch` never raises and reports per-member status instead.
 
+Early stop. With ``stop=StopRule(signal, after_s, check_every)`` the ticks are grouped further into
+segments of ``check_every`` records (or of the largest number below it that divides the run's
+records); at the end of each segment the runner reads the held output
+``signal`` ("block.output"). A run is *finished* once that signal has been > 0.5 at a segment's end
+and ``after_s`` more seconds have been simulated since that end (a failed run is finished too);
+from the next segment on nothing updates any more and the run ends there: the result keeps only the
+records simulated (``time`` is shorter than ``duration_s``). A batch ends when every member is
+finished (the members' flags are summed over the vmapped axis, so the test is one branch for the
+whole batch): members that finished earlier keep simulating until then, as without the rule.
+
 Performance (same semantics). The leading blocks due on every tick (the *head*, e.g. the plant)
 run unconditionally; the others run in groups of consecutive equal-rate blocks, each under one
 ``lax.cond``, inside one ``lax.cond`` "any of them due", and the scan carries the states and held
@@ -57,6 +67,29 @@ from mauv.sim.system import System, WiringError
 Array = Any
 NONFINITE = -1
 """Failure code of a non-finite state leaf (health codes are positive)."""
+BATCH_AXIS = "members"
+"""Name of the vmapped axis of :func:`simulate_batch` (the early stop sums over it)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class StopRule:
+    """End a run early (module docstring, "Early stop"): once the held output ``signal``
+    ("block.output") has been > 0.5 at the end of a segment of ``check_every`` records (at most:
+    the largest number of records up to it that divides the run's) and ``after_s`` seconds more
+    have been simulated."""
+
+    signal: str
+    after_s: float = 0.0
+    check_every: int = 1
+
+    def __post_init__(self) -> None:
+        block, _, output = self.signal.partition(".")
+        if not (block and output):
+            raise ValueError(f"StopRule: signal = {self.signal!r}: must be 'block.output'")
+        if not (isinstance(self.after_s, (int, float)) and math.isfinite(self.after_s) and self.after_s >= 0):
+            raise ValueError(f"StopRule: after_s = {self.after_s!r}: must be a finite number of seconds >= 0")
+        if not (isinstance(self.check_every, int) and self.check_every >= 1):
+            raise ValueError(f"StopRule: check_every = {self.check_every!r}: must be an integer >= 1 (records)")
 
 
 class SimulationDiverged(RuntimeError):
@@ -228,6 +261,7 @@ def simulate(
     log_every: int = 1,
     initial_states: Mapping[str, Any] | None = None,
     progress: Callable[[float], None] | None = None,
+    stop: StopRule | None = None,
 ) -> SimResult:
     """Run ``system`` for ``duration_s`` with ``params[block_name]`` and PRNG ``key``.
 
@@ -236,8 +270,9 @@ def simulate(
     :class:`~mauv.sim.system.WiringError` if a connection names an output its source lacks.
     ``progress(t_s)``: called from the compiled run about :data:`PROGRESS_REPORTS` times with the
     simulated time reached (a host callback; the same compiled scan serves runs without one).
+    ``stop``: end the run early (:class:`StopRule`, module docstring).
     """
-    result = _simulate(system, params, duration_s, key, log_every, initial_states, None, progress)
+    result = _simulate(system, params, duration_s, key, log_every, initial_states, None, progress, stop)
     if result.status.failed:
         truncated = result.truncated()
         raise SimulationDiverged(truncated.failure_message(), truncated)
@@ -254,6 +289,7 @@ def simulate_batch(
     initial_states: Mapping[str, Any] | None = None,
     shared: Collection[str] = (),
     progress: Callable[[float], None] | None = None,
+    stop: StopRule | None = None,
 ) -> SimResult:
     """:func:`simulate` vmapped over a leading batch axis of size ``B``.
 
@@ -262,11 +298,12 @@ def simulate_batch(
     keys (shape ``(B, 2)`` raw or ``(B,)`` typed). Signals have shape ``(B, records, …)``. A
     diverged member does not raise: see ``result.status`` (per member) and ``result.valid``. The
     members are split over the backend's devices (:func:`_run_split`; on a CPU one device per core).
+    With ``stop`` the batch ends when every member is finished (module docstring, "Early stop").
     """
     unknown = set(shared) - set(system.names)
     if unknown:
         raise ValueError(f"shared: unknown blocks {sorted(unknown)} (blocks: {', '.join(system.names)})")
-    return _simulate(system, params, duration_s, keys, log_every, initial_states, frozenset(shared), progress)
+    return _simulate(system, params, duration_s, keys, log_every, initial_states, frozenset(shared), progress, stop)
 
 
 def lower_batch(
@@ -278,15 +315,16 @@ def lower_batch(
     log_every: int = 1,
     initial_states: Mapping[str, Any] | None = None,
     shared: Collection[str] = (),
+    stop: StopRule | None = None,
 ):
     """The ``jax.stages.Lowered`` program :func:`simulate_batch` would compile for these arguments
     (for inspection: ``.as_text()`` is its StableHLO, e.g. to check it has no LAPACK custom calls,
     :mod:`mauv.core.linalg`)."""
-    params, initial_states, n_records = _prepare(system, params, duration_s, log_every, initial_states)
-    return _compiled(system, n_records, log_every, frozenset(shared)).lower(params, keys, initial_states)
+    params, initial_states, n_records = _prepare(system, params, duration_s, log_every, initial_states, stop)
+    return _compiled(system, n_records, log_every, frozenset(shared), stop).lower(params, keys, initial_states)
 
 
-def _prepare(system, params, duration_s, log_every, initial_states):
+def _prepare(system, params, duration_s, log_every, initial_states, stop=None):
     """Checked ``(params, initial_states)`` by block and the number of records of a run."""
     params = _by_block(system, params, "params", require_all=True)
     initial_states = _by_block(system, initial_states or {}, "initial_states", require_all=False)
@@ -296,25 +334,32 @@ def _prepare(system, params, duration_s, log_every, initial_states):
             f"duration_s={duration_s} is {n_ticks} ticks of {system.base_dt} s, which must be a positive "
             f"multiple of log_every={log_every}"
         )
+    if stop is not None and stop.signal.partition(".")[0] not in system.names:
+        raise ValueError(f"stop: signal {stop.signal!r}: no block {stop.signal.partition('.')[0]!r} "
+                         f"(blocks: {', '.join(system.names)})")
     return params, initial_states, n_ticks // log_every
 
 
-def _simulate(system, params, duration_s, key, log_every, initial_states, shared, progress=None) -> SimResult:
-    params, initial_states, n_records = _prepare(system, params, duration_s, log_every, initial_states)
-    run = _compiled(system, n_records, log_every, shared)
+def _simulate(system, params, duration_s, key, log_every, initial_states, shared, progress=None,
+              stop=None) -> SimResult:
+    params, initial_states, n_records = _prepare(system, params, duration_s, log_every, initial_states, stop)
+    run = _compiled(system, n_records, log_every, shared, stop)
     _progress_hook[0] = progress
     try:
         if shared is None:
-            final_states, signals, fail = run(params, key, initial_states)
+            final_states, signals, fail, simulated = run(params, key, initial_states)
         else:
-            final_states, signals, fail = _run_split(run, params, key, initial_states, shared)
+            final_states, signals, fail, simulated = _run_split(run, params, key, initial_states, shared)
         failed, tick, block, code = (np.asarray(fail[k]) for k in ("failed", "tick", "block", "code"))
         jax.effects_barrier()
     finally:
         _progress_hook[0] = None
     status = RunStatus(failed, tick, block, code, np.where(failed, tick * system.base_dt, np.nan))
-    time = ((np.arange(n_records) + 1) * log_every - 1) * system.base_dt
-    signals = {name: np.asarray(v) for name, v in signals.items()}
+    # the records simulated (all of them without an early stop; the same for every member)
+    n = int(np.asarray(simulated).reshape(-1)[0])
+    time = ((np.arange(n) + 1) * log_every - 1) * system.base_dt
+    cut = (slice(None), slice(0, n)) if shared is not None else slice(0, n)
+    signals = {name: np.asarray(v)[cut] for name, v in signals.items()}
     return SimResult(time, signals, final_states, status, system, log_every)
 
 
@@ -351,20 +396,27 @@ def _by_block(system: System, values: Mapping[str, Any], what: str, require_all:
 
 
 @functools.lru_cache(maxsize=64)
-def _compiled(system: System, n_records: int, log_every: int, shared: frozenset[str] | None):
-    """The jitted run ``(params, key, initial_states) -> (final_states, signals, fail)``.
+def _compiled(system: System, n_records: int, log_every: int, shared: frozenset[str] | None,
+              stop: StopRule | None = None):
+    """The jitted run ``(params, key, initial_states) -> (final_states, signals, fail, simulated)``
+    (``simulated``: the number of records simulated, :func:`_run`).
 
-    ``shared is None``: one run; otherwise vmapped over a leading axis of everything except the
-    params of the blocks in ``shared``.
+    ``shared is None``: one run; otherwise vmapped (axis :data:`BATCH_AXIS`) over a leading axis of
+    everything except the params of the blocks in ``shared``.
     """
-    run = functools.partial(_run, system, n_records, log_every)
+    run = functools.partial(_run, system, n_records, log_every, stop, None if shared is None else BATCH_AXIS)
     if shared is not None:
-        run = jax.vmap(run, in_axes=({n: None if n in shared else 0 for n in system.names}, 0, 0))
+        run = jax.vmap(run, in_axes=({n: None if n in shared else 0 for n in system.names}, 0, 0),
+                       axis_name=BATCH_AXIS)
     return jax.jit(run)
 
 
-def _run(system: System, n_records: int, log_every: int, params: dict, key: Array, initial_states: dict):
-    """One run, traced: init the states, find the output shapes, scan the chunks of ticks.
+def _run(system: System, n_records: int, log_every: int, stop: StopRule | None, batch_axis: str | None,
+         params: dict, key: Array, initial_states: dict):
+    """One run, traced: init the states, find the output shapes, scan the chunks of ticks (in
+    segments that end the run early, with ``stop``; ``batch_axis``: the vmapped axis a batch's
+    finished flags are summed over). Returns the final states, the signals, the failure record and
+    the number of records simulated.
 
     Layout of the scan carry (performance; the semantics are those of the module docstring): the
     blocks are split into the *head*, the leading blocks due on every tick, and the *tail*; the
@@ -461,11 +513,60 @@ def _run(system: System, n_records: int, log_every: int, params: dict, key: Arra
 
     carry = (head_s.pack(states[:n_head]), head_o.pack(outputs[:n_head]), tail_s.pack(states[n_head:]),
              tail_o.pack(outputs[n_head:]), fail)
-    (hs, _, ts, _, fail), (ho, to) = lax.scan(chunk, carry, jnp.arange(n_records, dtype=int))
+    if stop is None:
+        (hs, _, ts, _, fail), (ho, to) = lax.scan(chunk, carry, jnp.arange(n_records, dtype=int))
+        simulated = jnp.asarray(n_records)
+    else:
+        (hs, _, ts, _, fail), (ho, to), simulated = _scan_until(
+            chunk, carry, n_records, log_every * system.base_dt, stop, batch_axis,
+            _held_signal(system, stop.signal, specs, n_head, head_o, tail_o))
     states = tuple(head_s.unpack(hs)) + tuple(tail_s.unpack(ts))
     records = tuple(head_o.unpack(ho)) + tuple(tail_o.unpack(to))
     signals = {f"{b.name}.{name}": v for b, rec in zip(blocks, records) for name, v in rec.items()}
-    return dict(zip(system.names, states)), signals, fail
+    return dict(zip(system.names, states)), signals, fail, simulated
+
+
+def _held_signal(system: System, signal: str, specs: list, n_head: int, head_o, tail_o):
+    """``carry -> the held output `signal``` ("block.output") of the scan carry of :func:`_run`."""
+    name, _, output = signal.partition(".")
+    i = system.names.index(name)
+    if output not in specs[i]:
+        raise ValueError(f"stop: signal {signal!r}: block {name!r} has no output {output!r} "
+                         f"(outputs: {', '.join(specs[i])})")
+    if i < n_head:
+        return lambda carry: head_o.unpack(carry[1])[i][output]
+    return lambda carry: tail_o.unpack(carry[3])[i - n_head][output]
+
+
+def _scan_until(chunk, carry, n_records: int, record_dt: float, stop: StopRule, batch_axis, signal_of):
+    """``lax.scan(chunk, carry, records)`` in segments of ``stop.check_every`` records that stop
+    updating once the run (every member of a batch) is finished (module docstring, "Early stop").
+    A finished segment repeats the held outputs as its records. Returns the final carry, the
+    records and how many of them were simulated."""
+    per = max(d for d in range(1, min(stop.check_every, n_records) + 1) if n_records % d == 0)
+
+    def segment(c, g):
+        carry, since, finished, simulated = c
+
+        def live(carry):
+            return lax.scan(chunk, carry, g * per + jnp.arange(per, dtype=int))
+
+        def frozen(carry):
+            return carry, jax.tree.map(lambda v: jnp.broadcast_to(v, (per, *v.shape)), (carry[1], carry[3]))
+
+        # the predicate is unbatched (a sum over the members), so this stays one branch under vmap
+        carry, ys = lax.cond(finished, frozen, live, carry)
+        simulated = simulated + jnp.where(finished, 0, per)
+        t_end = (g + 1) * per * record_dt
+        since = jnp.where((since < 0) & jnp.any(signal_of(carry) > 0.5), t_end, since)
+        mine = carry[4]["failed"] | ((since >= 0) & (t_end - since >= stop.after_s - 0.5 * record_dt))
+        if batch_axis is not None:
+            mine = lax.psum(jnp.where(mine, 0, 1), batch_axis) == 0
+        return (carry, since, mine, simulated), ys
+
+    start = (carry, jnp.asarray(-1.0), jnp.asarray(False), jnp.asarray(0))
+    (carry, _, _, simulated), ys = lax.scan(segment, start, jnp.arange(n_records // per, dtype=int))
+    return carry, jax.tree.map(lambda v: v.reshape(n_records, *v.shape[2:]), ys), simulated
 
 
 class _Packing:
