@@ -675,6 +675,53 @@ def test_the_last_stop_waits_for_a_sure_estimate(confirming_step, step_fn):
             _params(ref, **{key: value})
 
 
+BUDGETED = GuidanceBlock("guidance", window=64, confirm_arrival=True, drift_budget=True)
+
+
+def test_the_final_approach_creeps_over_the_dead_reckoning_budget():
+    """1 m straight to its end at 0.2 m/s, approach_drift 0.3, no landmark since the launch: at 0.6 m
+    travelled the budget is 0.18 m and the end 0.4 m away, the reference speed holds; at 0.8 m
+    (budget 0.24 m, 0.2 m to go) the speed is capped at the creep speed; a landmark there (the
+    count changes) resets the budget to 0 and the reference speed is back. approach_drift 0 (the
+    default) never caps; the block without ``drift_budget`` neither reads nor reports it. A budget
+    within ``arrival_std`` confirms the arrival whatever the σ."""
+    ref = _straight_to_an_end()
+    step = jax.jit(lambda p, s, pos, n: BUDGETED.step(
+        p, s, {"position": pos, "attitude": _heading_q(EX), "velocity": jnp.array([0.2, 0.0, 0.0]),
+               "position_std_max": 1.0, "landmarks": n}, 0.0))
+
+    def speeds(drift):
+        params = _params(ref, creep_speed=0.03, approach_drift=drift)
+        state, out = BUDGETED.init(params, None), None
+        seen = []
+        for x, n in ((0.3, 0.0), (0.6, 0.0), (0.7, 0.0), (0.8, 0.0), (0.8, 1.0), (0.85, 1.0)):
+            state, out = step(params, state, jnp.array([x, 0.0, 0.0]), n)
+            seen.append((float(out["surge_setpoint"]), float(out["approach_budget"])))
+        return seen
+
+    seen = speeds(0.3)
+    np.testing.assert_allclose([b for _, b in seen], [0.09, 0.18, 0.21, 0.24, 0.0, 0.015], atol=1e-9)
+    assert seen[1][0] == pytest.approx(0.2) and seen[2][0] == pytest.approx(0.2)  # 0.3 m to go, budget 0.21
+    assert seen[3][0] == pytest.approx(0.03)                                      # 0.2 m to go, budget 0.24
+    assert seen[4][0] == pytest.approx(0.2) and seen[5][0] == pytest.approx(0.2)  # after the landmark
+    assert all(v == pytest.approx(0.2) for v, _ in speeds(0.0)[:4])
+    # the arrival: σ 1 m throughout; with the last landmark 0.2 m back (budget 0.06 m > arrival_std
+    # 0.02 m) the vehicle creeps on past the end, with one 5 cm back (0.015 m) it is done there
+    params = _params(ref, creep_speed=0.03, approach_drift=0.3, arrival_std=0.02)
+    rest = jnp.zeros(3)
+    for landmark_at, done in ((0.8, 0.0), (0.95, 1.0)):
+        state = BUDGETED.init(params, None)
+        for x, n, vel in ((0.7, 0.0, 0.2), (landmark_at, 1.0, 0.03), (1.0, 1.0, 0.0), (1.0, 1.0, 0.0)):
+            state, out = BUDGETED.step(params, state, {"position": jnp.array([x, 0.0, 0.0]), "attitude": _heading_q(EX),
+                                                       "velocity": jnp.array([vel, 0.0, 0.0]), "position_std_max": 1.0,
+                                                       "landmarks": n}, 0.0)
+        assert float(out["done"]) == done and float(out["arrival_confirmed"]) == done, landmark_at
+        assert float(out["searching"]) == 1.0 - done
+    assert "landmarks" in BUDGETED.inputs and "landmarks" not in CONFIRMING.inputs
+    with pytest.raises(ValueError, match="approach_drift"):
+        _params(ref, approach_drift=-0.1)
+
+
 @pytree_dataclass
 class DeadReckoningParams:
     lead: jnp.ndarray        # m the estimate runs ahead along +x until the end is in sight

@@ -207,6 +207,17 @@ def test_perception_localisation_swaps_in_the_structured_light_fix():
 
     assert np.allclose(m.params["nav"].model_noise, PERCEPTION_MODEL_NOISE)
     assert np.allclose(prepare_mission("straight", "r1").params["nav"].model_noise, VelocityTuning().model_noise)
+    # the guidance confirms the arrival and creeps over the dead-reckoning budget, counting the
+    # estimator's landmarks; the in-pipe mission does neither
+    from mauv.mission.runner import PERCEPTION_GUIDANCE
+
+    guidance = next(b for b in m.system.blocks if b.name == "guidance")
+    assert guidance.confirm_arrival and guidance.drift_budget
+    assert c["guidance.landmarks"] == "nav.landmarks_accepted"
+    assert float(m.params["guidance"].approach_drift) == PERCEPTION_GUIDANCE["approach_drift"] > 0
+    in_pipe = prepare_mission("straight", "r1")
+    plain = next(b for b in in_pipe.system.blocks if b.name == "guidance")
+    assert not (plain.confirm_arrival or plain.drift_budget) and float(in_pipe.params["guidance"].approach_drift) == 0
     with pytest.raises(ValueError, match="allowed in-pipe, suite, perception"):
         prepare_mission("straight", "r1", localisation="sonar")
 

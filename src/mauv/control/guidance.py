@@ -74,6 +74,18 @@ Law, per update (period h = 1/rate_hz):
    Without it the mission ends where the estimate says home, however far dead reckoning has
    run ahead. A search that exhausts ``arrival_search`` ends the mission where it is
    (``arrival_confirmed`` 0). Output ``searching``: 1 while creeping on.
+   **Dead-reckoning budget** (a block built with ``drift_budget``; input ``landmarks``, the
+   estimator's count of accepted along-pipe landmarks): the progress s_fix where that count last
+   changed is kept, and over the last B = ``approach_drift`` · (s − s_fix) before the final stop
+   the speed is capped at ``creep_speed`` — the estimate may be that far behind the truth, and a
+   vehicle that reaches the end's landmark at cruise speed crosses it in a few frames (the lab
+   perception mission: one landmark accepted at 0.27 m/s, σ 3 cm after it, above
+   ``arrival_std``, and no light left on the pipe for another) instead of the ≈ 60 of a creep.
+   B is a budget assumed for the surge model's error, not the filter's σ: that one grows as a
+   random walk of the model noise and was 2.95 m where the estimate was 0.18 m off, and 5 cm a
+   second after the end's landmark had put the estimate within 3 mm. So the arrival also counts
+   as confirmed while B ≤ ``arrival_std`` (a landmark within ``arrival_std``/``approach_drift``
+   of travel; ``approach_drift`` > 0). Output ``approach_budget`` (m).
 5. **Rate feed-forward** (``rate_feedforward`` gain, 0 = off): the set-point's x axis follows the
    lead tangent t(s) while the reference point moves along +s at the commanded speed v, so it
    turns at ω = v · t × dt/ds (NED; the same for both heading signs, since x = ±t), output in the
@@ -105,7 +117,7 @@ from mauv.core.pytree import pytree_dataclass
 Array = Any
 
 _DOWN = jnp.asarray([0.0, 0.0, 1.0])
-_SHAPES = {"position": (3,), "attitude": (4,), "velocity": (3,), "position_std_max": ()}
+_SHAPES = {"position": (3,), "attitude": (4,), "velocity": (3,), "position_std_max": (), "landmarks": ()}
 
 
 @pytree_dataclass
@@ -130,8 +142,9 @@ class GuidanceParams:
     holds the stop point this long before it turns, so that it turns at rest — a hull that turns
     while it still moves slides sideways, it has no sway force to stop that); ``arrival_std`` /
     ``arrival_search`` (m: the confirmed arrival of a ``confirm_arrival`` block, module docstring,
-    item 4); ``turn_rate`` (rad/s) / ``turn_accel`` (rad/s²): the turn in place's slew limits
-    (item 4); ``turn_surge_hold`` (1 / 0: hold the surge loop's feedback while turning in place, or
+    item 4); ``approach_drift`` (dimensionless, the dead-reckoning budget of a ``drift_budget``
+    block per metre travelled since the last landmark, item 4); ``turn_rate`` (rad/s) /
+    ``turn_accel`` (rad/s²): the turn in place's slew limits (item 4); ``turn_surge_hold`` (1 / 0: hold the surge loop's feedback while turning in place, or
     not; item 4); ``dt`` (s, the block period).
     """
 
@@ -159,6 +172,7 @@ class GuidanceParams:
     stop_dwell: Array = 0.0
     arrival_std: Array = 0.02
     arrival_search: Array = 1.0
+    approach_drift: Array = 0.0
     turn_rate: Array = math.radians(120.0)
     turn_accel: Array = math.radians(240.0)
     turn_surge_hold: Array = 1.0
@@ -173,7 +187,7 @@ def guidance_params(reference, *, hull_radius: float, rate_hz: float = 50.0, loo
                     speed_lead: float = 0.5, reject_distance: float = 0.15, los_filter: float = 0.0,
                     slowdown_filter: float = 1.0, cross_track_damping: float = 0.0,
                     rate_feedforward: float = 0.0, stop_dwell: float = 0.0, arrival_std: float = 0.02,
-                    arrival_search: float = 1.0, turn_rate_deg_s: float = 120.0,
+                    arrival_search: float = 1.0, approach_drift: float = 0.0, turn_rate_deg_s: float = 120.0,
                     turn_accel_deg_s2: float = 240.0, turn_surge_hold: bool = True) -> GuidanceParams:
     """:class:`GuidanceParams` with the documented defaults; every value checked (ValueError names it)."""
     reverse_lookahead = lookahead if reverse_lookahead is None else reverse_lookahead
@@ -189,7 +203,8 @@ def guidance_params(reference, *, hull_radius: float, rate_hz: float = 50.0, loo
     for key, value in (("integral_gain", integral_gain), ("attitude_lead", attitude_lead), ("speed_lead", speed_lead),
                        ("los_filter", los_filter), ("slowdown_filter", slowdown_filter),
                        ("cross_track_damping", cross_track_damping), ("rate_feedforward", rate_feedforward),
-                       ("stop_dwell", stop_dwell), ("arrival_search", arrival_search)):
+                       ("stop_dwell", stop_dwell), ("arrival_search", arrival_search),
+                       ("approach_drift", approach_drift)):
         if not (np.isfinite(value) and value >= 0):
             raise ValueError(f"guidance: {key} = {value}: must be a finite number ≥ 0")
     if not 0.0 <= min_speed_factor <= 1.0:
@@ -208,6 +223,7 @@ def guidance_params(reference, *, hull_radius: float, rate_hz: float = 50.0, loo
                           slowdown_filter=f(slowdown_filter), cross_track_damping=f(cross_track_damping),
                           rate_feedforward=f(rate_feedforward), dt=f(1.0 / rate_hz), stop_dwell=f(stop_dwell),
                           arrival_std=f(arrival_std), arrival_search=f(arrival_search),
+                          approach_drift=f(approach_drift),
                           turn_rate=f(np.radians(turn_rate_deg_s)), turn_accel=f(np.radians(turn_accel_deg_s2)),
                           turn_surge_hold=f(1.0 if turn_surge_hold else 0.0))
 
@@ -219,7 +235,9 @@ class GuidanceState:
     ``e_los`` / ``e_slow`` (3) the cross-track error low-passed for the LOS law and for the slow-down (m),
     ``dwell`` (s) time held at the present stop since arriving (0 away from a stop), ``x_sp`` (3) the
     last set-point's body x axis (zeros before the first update: the estimated heading is taken),
-    ``slew`` (rad/s) the turn in place's present slew rate (0 when not turning)."""
+    ``slew`` (rad/s) the turn in place's present slew rate (0 when not turning), ``fixes`` the
+    estimator's landmark count last seen and ``s_fix`` (m) the estimated progress where it changed
+    (the launch point before the first; the dead-reckoning budget, module docstring item 4)."""
 
     k: Array
     frac: Array
@@ -233,6 +251,8 @@ class GuidanceState:
     dwell: Array = 0.0
     x_sp: Array = (0.0, 0.0, 0.0)
     slew: Array = 0.0
+    fixes: Array = 0.0
+    s_fix: Array = 0.0
 
 
 def _normalize(v, fallback):
@@ -316,10 +336,11 @@ def _slew(x_from, x_to, rate, params: GuidanceParams):
 
 
 def guidance_step(params: GuidanceParams, state: GuidanceState, position, attitude, velocity, window: int,
-                  position_std_max=np.inf):
+                  position_std_max=np.inf, landmarks=None):
     """One guidance update (module docstring). ``position_std_max`` (m): the estimate's largest
     position 1σ, for the confirmed arrival (∞: never confirmed; a block without
-    ``confirm_arrival`` passes 0). Returns (state, outputs dict)."""
+    ``confirm_arrival`` passes 0); ``landmarks``: the estimator's count of accepted landmarks, for
+    the dead-reckoning budget (None: no budget). Returns (state, outputs dict)."""
     ref = jax.tree_util.tree_map(jnp.asarray, params.reference)
     rows = ref.s.shape[0]
     n_last = ref.n - 1
@@ -420,7 +441,16 @@ def guidance_step(params: GuidanceParams, state: GuidanceState, position, attitu
     # the last stop only once the estimate is sure of it (module docstring, item 4): creep on past
     # it until then, at most arrival_search metres of estimated travel
     std_max = jnp.where(jnp.isnan(position_std_max), jnp.inf, position_std_max)
-    confirmed = std_max <= params.arrival_std
+    # the dead-reckoning budget since the last landmark (module docstring, item 4)
+    s_est = s_r + along
+    if landmarks is None:
+        fixes, s_fix, budget = state.fixes, state.s_fix, jnp.asarray(0.0)
+    else:
+        count = jnp.where(jnp.isfinite(landmarks), landmarks, state.fixes)
+        s_fix = jnp.where(valid & (count != state.fixes), s_est, state.s_fix)
+        fixes = count
+        budget = params.approach_drift * jnp.maximum(s_est - s_fix, 0.0)
+    confirmed = (std_max <= params.arrival_std) | ((params.approach_drift > 0) & (budget <= params.arrival_std))
     past = -d_stop
     searching = final & at_stop & valid & ~confirmed & (past < params.arrival_search)
     exhausted = final & at_stop & valid & ~confirmed & ~searching
@@ -453,6 +483,8 @@ def guidance_step(params: GuidanceParams, state: GuidanceState, position, attitu
     hold = params.hold_gain * d_stop
     v = jnp.where(d_stop > 0, jnp.maximum(v, jnp.minimum(params.creep_speed, hold)),
                   jnp.maximum(hold, -params.creep_speed))
+    wary = final & (d_stop > 0) & (d_stop < budget)
+    v = jnp.where(wary, jnp.minimum(v, params.creep_speed), v)
     v = jnp.where(searching, params.creep_speed, v)
     v = jnp.where(turning | done | ~valid, 0.0, v)
     surge = sign * v
@@ -498,6 +530,8 @@ def guidance_step(params: GuidanceParams, state: GuidanceState, position, attitu
         dwell=jnp.where(turning, 0.0, dwell),
         x_sp=x_d,
         slew=jnp.where(turning & ~release, slew, 0.0),
+        fixes=fixes,
+        s_fix=s_fix,
     )
     outputs = {
         "attitude_setpoint": q_sp,
@@ -517,6 +551,7 @@ def guidance_step(params: GuidanceParams, state: GuidanceState, position, attitu
         "rate_feedforward": omega_ff,
         "searching": jnp.where(searching & ~done, 1.0, 0.0),
         "arrival_confirmed": jnp.where(confirmed, 1.0, 0.0),
+        "approach_budget": budget,
     }
     return new_state, outputs
 
@@ -546,32 +581,36 @@ class GuidanceBlock(Block):
     loop's feedback held while turning, ``turn_surge_hold``), ``heading_error`` (rad, body x to
     the desired direction); with ``confirm_arrival`` also ``searching`` (0/1, creeping on to
     confirm the arrival) and ``arrival_confirmed`` (0/1, the estimate's largest position σ within
-    ``arrival_std``).
+    ``arrival_std``, or the dead-reckoning budget, item 4); with ``drift_budget`` also ``approach_budget`` (m, module docstring item 4).
     ``window``: samples searched per update (must cover the distance travelled in one period at
     the reference spacing; 64 = 0.64 m at 1 cm). ``confirm_arrival``: read ``position_std_max``
     and confirm the last stop with it (module docstring, item 4); without it every arrival is
-    taken as confirmed.
+    taken as confirmed. ``drift_budget``: read ``landmarks`` and creep over the dead-reckoning
+    budget before the final stop (item 4).
     """
 
     rate_hz: float | None = 50.0
     window: int = 64
     confirm_arrival: bool = False
+    drift_budget: bool = False
     output_labels: dict = field(default_factory=lambda: dict(OUTPUT_LABELS), compare=False, hash=False)
 
     @property
     def inputs(self) -> tuple[str, ...]:
-        return ("position", "attitude", "velocity") + (("position_std_max",) if self.confirm_arrival else ())
+        return (("position", "attitude", "velocity") + (("position_std_max",) if self.confirm_arrival else ())
+                + (("landmarks",) if self.drift_budget else ()))
 
     def init(self, params: GuidanceParams, key):
         return GuidanceState(k=jnp.asarray(0, jnp.int32), frac=jnp.asarray(0.0), released=jnp.asarray(-1, jnp.int32),
                              turning=jnp.asarray(0.0), done=jnp.asarray(0.0), y_prev=jnp.asarray([0.0, 1.0, 0.0]),
                              sigma=jnp.zeros(3), e_los=jnp.zeros(3), e_slow=jnp.zeros(3), dwell=jnp.asarray(0.0),
-                             x_sp=jnp.zeros(3), slew=jnp.asarray(0.0))
+                             x_sp=jnp.zeros(3), slew=jnp.asarray(0.0), fixes=jnp.asarray(0.0), s_fix=jnp.asarray(0.0))
 
     def step(self, params: GuidanceParams, state: GuidanceState, inputs, t):
         x = {k: jnp.broadcast_to(jnp.asarray(v, dtype=float), _SHAPES[k]) for k, v in inputs.items()}
-        if not self.confirm_arrival:  # every arrival confirmed: nothing to report
-            state, out = guidance_step(params, state, x["position"], x["attitude"], x["velocity"], self.window, 0.0)
-            return state, {k: v for k, v in out.items() if k not in ("searching", "arrival_confirmed")}
-        return guidance_step(params, state, x["position"], x["attitude"], x["velocity"], self.window,
-                             x["position_std_max"])
+        state, out = guidance_step(params, state, x["position"], x["attitude"], x["velocity"], self.window,
+                                   x["position_std_max"] if self.confirm_arrival else 0.0, x.get("landmarks"))
+        # what a block without the option does not read it does not report
+        hidden = (() if self.confirm_arrival else ("searching", "arrival_confirmed")) + (
+            () if self.drift_budget else ("approach_budget",))
+        return state, {k: v for k, v in out.items() if k not in hidden}

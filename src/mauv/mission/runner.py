@@ -59,6 +59,14 @@ PERCEPTION_FIX_NOISE_M = 0.0006
 #: complete either way) — between the rings' fixes the estimate trusted a lateral model that the
 #: wall contacts break.
 PERCEPTION_MODEL_NOISE = (0.05, 0.05, 0.05)
+#: Guidance options of a perception mission (keys of :func:`mauv.control.guidance.guidance_params`):
+#: the final approach creeps over the last 10 % of the distance dead-reckoned since the last
+#: landmark, and a budget within 2 cm confirms the arrival (the dead-reckoning budget,
+#: :mod:`mauv.control.guidance` item 4). assumed: the surge model's error ≤ 10 % of the distance —
+#: the lab mission's estimate was 3 % off at the end of the 5.8 m main_1 without a stall (0.18 m),
+#: 15–35 % where the hull slid on the wall. Flown on three plants (docs/perception.md, "The final
+#: approach"): 1/3 complete against 0/3 without; 0.2 did the same.
+PERCEPTION_GUIDANCE: dict = {"approach_drift": 0.1}
 PERCEPTION_RIG = "r1_pipe"
 LOCALISATION = ("in-pipe", "suite", "perception")
 LOG_RATE_HZ = 50.0
@@ -289,9 +297,11 @@ def prepare_mission(
     # with the structured-light fix the along-pipe position is dead reckoned between landmarks: the
     # mission's end is declared only once the estimate is sure of it (the home end's landmark),
     # mauv.control.guidance item 4
-    guidance = GuidanceBlock("guidance", rate_hz=GUIDANCE_RATE_HZ, confirm_arrival=localisation == "perception")
+    perception = localisation == "perception"
+    guidance = GuidanceBlock("guidance", rate_hz=GUIDANCE_RATE_HZ, confirm_arrival=perception, drift_budget=perception)
     gparams = guidance_params(reference, hull_radius=0.5 * diameter, rate_hz=GUIDANCE_RATE_HZ,
-                              **{**GUIDANCE_TUNING, **(guidance_options or {})})
+                              **{**GUIDANCE_TUNING, **(PERCEPTION_GUIDANCE if perception else {}),
+                                 **(guidance_options or {})})
     system, params = sitl.sitl_system(vp, sensors, ctrl, controller, plant=plant, plant_params=plant_params,
                                       guidance=guidance, guidance_params=gparams)
     # the velocity estimator knows it flies in a pipe: its model gets the blockage drag of the

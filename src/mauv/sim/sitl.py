@@ -156,6 +156,7 @@ GUIDANCE_SOURCES = {
     "position": "nav.position",
     "position_std": "nav.position_std",
     "position_std_max": "nav.position_std_max",
+    "landmarks": "nav.landmarks_accepted",
     "velocity": "nav.velocity",
     "attitude": "ekf.attitude",
     "rates": "ekf.rates",
