@@ -203,10 +203,14 @@ def test_perception_localisation_swaps_in_the_structured_light_fix():
     import numpy as np
 
     from mauv.estimation.velocity import VelocityTuning
-    from mauv.mission.runner import PERCEPTION_MODEL_NOISE
+    from mauv.mission.runner import PERCEPTION_DISTURBANCE_STD, PERCEPTION_MODEL_NOISE
 
     assert np.allclose(m.params["nav"].model_noise, PERCEPTION_MODEL_NOISE)
     assert np.allclose(prepare_mission("straight", "r1").params["nav"].model_noise, VelocityTuning().model_noise)
+    # and the smaller prior on the unmodelled surge acceleration (docs/perception.md, "σ_d on surge")
+    assert np.allclose(m.params["nav"].disturbance_std, PERCEPTION_DISTURBANCE_STD)
+    assert np.allclose(prepare_mission("straight", "r1").params["nav"].disturbance_std,
+                       VelocityTuning().disturbance_std_m_s2)
     # the guidance confirms the arrival and creeps over the dead-reckoning budget, counting the
     # estimator's landmarks; the in-pipe mission does neither
     from mauv.mission.runner import PERCEPTION_GUIDANCE

@@ -59,6 +59,13 @@ PERCEPTION_FIX_NOISE_M = 0.0006
 #: complete either way) — between the rings' fixes the estimate trusted a lateral model that the
 #: wall contacts break.
 PERCEPTION_MODEL_NOISE = (0.05, 0.05, 0.05)
+#: The velocity estimator's σ_d (m/s², the unmodelled acceleration d's stationary 1σ per body
+#: axis) in a perception mission: 0.03 on surge instead of 0.3, so that an unmodelled force of
+#: 0.1 N is a 2–3σ event, not a free explanation of a wrong surge at crawl speed (docs/estimation.md,
+#: "Open: the surge through d_x"). Common random numbers on six plants (docs/perception.md, "σ_d on
+#: surge"): 3/6 complete against 1/6, contacts median 166 against 710 (radial maximum median 65
+#: against 33 mm, not explained yet).
+PERCEPTION_DISTURBANCE_STD = (0.03, 0.3, 0.3)
 #: Guidance options of a perception mission (keys of :func:`mauv.control.guidance.guidance_params`):
 #: the final approach creeps over the last 10 % of the distance dead-reckoned since the last
 #: landmark, and a budget within 2 cm confirms the arrival (the dead-reckoning budget,
@@ -310,7 +317,8 @@ def prepare_mission(
     pipe = PipeDragModel(hydro=plant_params.world.hydro, radius=np.asarray(route_radius))
     params = {**params, "nav": replace(params["nav"], pipe=pipe)}
     if localisation == "perception":
-        params["nav"] = replace(params["nav"], model_noise=np.asarray(PERCEPTION_MODEL_NOISE, dtype=float))
+        params["nav"] = replace(params["nav"], model_noise=np.asarray(PERCEPTION_MODEL_NOISE, dtype=float),
+                                disturbance_std=np.asarray(PERCEPTION_DISTURBANCE_STD, dtype=float))
         system, params = _with_structured_light(system, params, network, p0)
     assert not sitl.controller_inputs_from_plant(system), "a controller or estimator reads the plant's state"
     duration = math.ceil(DURATION_MARGIN * travel_time_estimate(reference) / STOP_CHECK_S) * STOP_CHECK_S
