@@ -369,7 +369,7 @@ def test_block_in_the_runner_latency_counts_stamps_and_no_recompile(straight):
         for leaf in jax.tree.leaves(r.final_states["position"]):
             if not jax.dtypes.issubdtype(leaf.dtype, jax.dtypes.prng_key):
                 assert np.all(np.isfinite(np.asarray(leaf, float)))
-    assert runner._compiled(system, n_ticks, 1, None)._cache_size() == 1
+    assert runner._compiled(system, n_ticks, 1, None, None)._cache_size() == 1
 
 
 def test_dropout_rate_and_held_outputs(straight):
