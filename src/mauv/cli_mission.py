@@ -70,7 +70,7 @@ def mission(
             result = run_mission_batch(m, batch, seed=seed, spread=spread,
                                        progress=lambda t_s: bar.update(task, completed=t_s))
             done_s = result["simulated_s_per_run"]
-            bar.update(task, total=done_s, completed=done_s)  # the batch ended when every mission had
+            bar.update(task, total=done_s, completed=done_s)  # the batch ended once every mission was done
         folder = write_batch_run(m, result, out)
         s = result["summary"]
         table = Table(title=f"{batch} missions, ±{spread:.0%} damping/added mass — {folder}")

@@ -527,7 +527,8 @@ def _run(system: System, n_records: int, log_every: int, stop: StopRule | None, 
 
 
 def _held_signal(system: System, signal: str, specs: list, n_head: int, head_o, tail_o):
-    """``carry -> the held output `signal``` ("block.output") of the scan carry of :func:`_run`."""
+    """A function of the scan carry of :func:`_run` that returns the held output ``signal``
+    ("block.output"); a ValueError names an output the block does not have."""
     name, _, output = signal.partition(".")
     i = system.names.index(name)
     if output not in specs[i]:
@@ -541,8 +542,8 @@ def _held_signal(system: System, signal: str, specs: list, n_head: int, head_o, 
 def _scan_until(chunk, carry, n_records: int, record_dt: float, stop: StopRule, batch_axis, signal_of):
     """``lax.scan(chunk, carry, records)`` in segments of ``stop.check_every`` records that stop
     updating once the run (every member of a batch) is finished (module docstring, "Early stop").
-    A finished segment repeats the held outputs as its records. Returns the final carry, the
-    records and how many of them were simulated."""
+    A finished segment repeats the held outputs as its records (the caller drops them). Returns the
+    final carry, the records and how many of them were simulated."""
     per = max(d for d in range(1, min(stop.check_every, n_records) + 1) if n_records % d == 0)
 
     def segment(c, g):
@@ -559,10 +560,9 @@ def _scan_until(chunk, carry, n_records: int, record_dt: float, stop: StopRule, 
         simulated = simulated + jnp.where(finished, 0, per)
         t_end = (g + 1) * per * record_dt
         since = jnp.where((since < 0) & jnp.any(signal_of(carry) > 0.5), t_end, since)
-        mine = carry[4]["failed"] | ((since >= 0) & (t_end - since >= stop.after_s - 0.5 * record_dt))
-        if batch_axis is not None:
-            mine = lax.psum(jnp.where(mine, 0, 1), batch_axis) == 0
-        return (carry, since, mine, simulated), ys
+        member_done = carry[4]["failed"] | ((since >= 0) & (t_end - since >= stop.after_s - 0.5 * record_dt))
+        finished = member_done if batch_axis is None else lax.psum(jnp.where(member_done, 0, 1), batch_axis) == 0
+        return (carry, since, finished, simulated), ys
 
     start = (carry, jnp.asarray(-1.0), jnp.asarray(False), jnp.asarray(0))
     (carry, _, _, simulated), ys = lax.scan(segment, start, jnp.arange(n_records // per, dtype=int))
