@@ -64,7 +64,7 @@ PERCEPTION_MODEL_NOISE = (0.05, 0.05, 0.05)
 #: 0.1 N is a 2–3σ event, not a free explanation of a wrong surge at crawl speed (docs/estimation.md,
 #: "Open: the surge through d_x"). Common random numbers on six plants (docs/perception.md, "σ_d on
 #: surge"): 3/6 complete against 1/6, contacts median 166 against 710 (radial maximum median 65
-#: against 33 mm, not explained yet).
+#: against 33 mm; in the one run read, seed 1, the maximum is in the 300 mm chamber).
 PERCEPTION_DISTURBANCE_STD = (0.03, 0.3, 0.3)
 #: Guidance options of a perception mission (keys of :func:`mauv.control.guidance.guidance_params`):
 #: the final approach creeps over the last 10 % of the distance dead-reckoned since the last
