@@ -438,9 +438,6 @@ def guidance_step(params: GuidanceParams, state: GuidanceState, position, attitu
     at_stop = jb == stop_lim
     d_stop = ref.s[stop_lim] - s_r - along
     final = stop_lim >= n_last
-    # the last stop only once the estimate is sure of it (module docstring, item 4): creep on past
-    # it until then, at most arrival_search metres of estimated travel
-    std_max = jnp.where(jnp.isnan(position_std_max), jnp.inf, position_std_max)
     # the dead-reckoning budget since the last landmark (module docstring, item 4)
     s_est = s_r + along
     if landmarks is None:
@@ -450,6 +447,9 @@ def guidance_step(params: GuidanceParams, state: GuidanceState, position, attitu
         s_fix = jnp.where(valid & (count != state.fixes), s_est, state.s_fix)
         fixes = count
         budget = params.approach_drift * jnp.maximum(s_est - s_fix, 0.0)
+    # the last stop only once the estimate is sure of it (its σ, or the budget; module docstring,
+    # item 4): creep on past it until then, at most arrival_search metres of estimated travel
+    std_max = jnp.where(jnp.isnan(position_std_max), jnp.inf, position_std_max)
     confirmed = (std_max <= params.arrival_std) | ((params.approach_drift > 0) & (budget <= params.arrival_std))
     past = -d_stop
     searching = final & at_stop & valid & ~confirmed & (past < params.arrival_search)
