@@ -1,6 +1,7 @@
 """`mauv mission` end to end: planning errors before any simulation, one short mission flown in SITL."""
 
 import json
+import math
 
 import pytest
 from typer.testing import CliRunner
@@ -64,6 +65,10 @@ def test_short_mission_flies_there_and_back_and_writes_the_run_folder(tmp_path):
     summary = json.loads((folder / "summary.json").read_text())
     m = summary["metrics"]
     assert m["reached_target"] and m["returned"] and m["success"]
+    # the run ends by its stop rule: 10 s (HOLD_AFTER_DONE_S) after the first whole simulated second
+    # (STOP_CHECK_S) that saw "done", or at the end of its scan, whichever comes first
+    scan = summary["setup"]["scan_duration_s"]
+    assert m["simulated_s"] == pytest.approx(min(scan, math.ceil(m["mission_time_s"]) + 10.0), abs=1e-9)
     # the return is flown in reverse here (no room to turn in 160 mm), the weak mode of the loop
     # (docs/mission.md): it may graze the wall but never goes into it, and stays near the centre
     assert m["min_wall_clearance_mm"] > -1.0
@@ -72,6 +77,26 @@ def test_short_mission_flies_there_and_back_and_writes_the_run_folder(tmp_path):
     assert "plotly" in html and "Specification sheet" in html
     log = read_parquet(folder / "log.parquet")
     assert any(c.startswith("plant.clearance") for c in log) and any(c.startswith("guidance.progress") for c in log)
+
+
+def test_a_mission_with_a_long_scan_ends_10_s_after_it_is_done(tmp_path):
+    """The same short mission with a 90 s scan: it ends at the first whole second that saw
+    ``guidance.done`` plus 10 s (``HOLD_AFTER_DONE_S``), long before the scan's end, and its log
+    holds those 10 s of station keeping."""
+    import dataclasses
+
+    import numpy as np
+
+    from mauv.mission.runner import HOLD_AFTER_DONE_S, run_mission
+
+    world = tmp_path / "short.toml"
+    world.write_text(SHORT_PIPE)
+    m = dataclasses.replace(prepare_mission(world), duration_s=90.0)
+    run = run_mission(m)
+    done_at = float(run.result.time[np.flatnonzero(run.result.signals["guidance.done"] > 0.5)[0]])
+    assert run.metrics["success"]
+    assert run.metrics["simulated_s"] == pytest.approx(math.ceil(done_at) + HOLD_AFTER_DONE_S, abs=1e-9)
+    assert run.metrics["simulated_s"] < 60.0
 
 
 def _hull_clearance_along(mission, step: int = 3, turns: bool = False):

@@ -134,9 +134,10 @@ class VelocityEstimatorParams:
     turn-on 1σ), ``depth_lever_arm`` (3, m), ``depth_noise`` (m, 1σ), ``position_noise`` (m, 1σ).
     Tuning: ``model_noise`` (3, m/s²/√Hz, white error of ν̇₁ per body axis), ``disturbance_std``
     (m/s², σ_d; a scalar or one per body axis — the perception mission's is 0.03 on surge,
-    :data:`mauv.mission.runner.PERCEPTION_DISTURBANCE_STD`), ``disturbance_tau`` (s, τ_d), ``accel_floor`` (m/s²), initial 1σ
-    ``velocity_std0`` (m/s) and ``position_std0`` (m). ``pipe``: an optional :class:`PipeDragModel` — the vehicle flies in a
-    pipe, whose blockage drag the model then includes (None: open water).
+    :data:`mauv.mission.runner.PERCEPTION_DISTURBANCE_STD`), ``disturbance_tau`` (s, τ_d),
+    ``accel_floor`` (m/s²), initial 1σ ``velocity_std0`` (m/s) and ``position_std0`` (m).
+    ``pipe``: an optional :class:`PipeDragModel` — the vehicle flies in a pipe, whose blockage drag
+    the model then includes (None: open water).
     """
 
     vehicle: VehicleParams

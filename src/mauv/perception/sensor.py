@@ -629,13 +629,17 @@ def measure(params: StructuredLightParams, p_true, q_true, p_est, q_est, axis0, 
     behind_axis = o + (s_start - sgn * lm.WINDOW_BEFORE_M) * e1
     collinear = jnp.abs(geo.clearance(geom, behind_axis) - r_map) <= params.consistency_m
 
-    def thresholds(_):
-        f_ahead = lm.departure(params.geometry, o, e1, s_end, sgn, rad_ned, params.consistency_m)
-        f_behind = lm.departure(params.geometry, o, e1, s_start, sgn, rad_ned, params.consistency_m)
-        std = lm.level_sigma(params.apex_c, params.axis_c, params.half_angle, axis_p, centre_p, r_map, cov_p, n)
-        return f_ahead - level, f_behind - level, std
-
     zeros = jnp.zeros_like(level)
+
+    def departure_at(s_joint):
+        return lm.departure(params.geometry, o, e1, s_joint, sgn, rad_ned, params.consistency_m) - level
+
+    def thresholds(_):
+        # the joint behind only where it is the same cylinder (its bisection is wasted elsewhere)
+        theta_behind = jax.lax.cond(collinear, lambda _: departure_at(s_start), lambda _: zeros, None)
+        std = lm.level_sigma(params.apex_c, params.axis_c, params.half_angle, axis_p, centre_p, r_map, cov_p, n)
+        return departure_at(s_end), theta_behind, std
+
     theta, theta_behind, theta_std = jax.lax.cond(usable & lost, thresholds, lambda _: (zeros, zeros, zeros), None)
     br = lm.bracket(theta, theta_std, visible, seen, memory.visible, memory.seen, prev_ok, shift, shift_std)
     br_behind = lm.bracket(theta_behind, theta_std, visible, seen, memory.visible, memory.seen, prev_ok, shift,
