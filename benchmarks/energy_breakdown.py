@@ -16,10 +16,10 @@ energy breakdown:
   the rotor is braked by the water or plug-reversed, i.e. regeneration);
 - by motor.
 
-Variants: the rows of ``mauv bench control`` (:data:`mauv.bench.control.TABLE_CONTROLLERS`):
+Variants: the rows of ``mauv bench control`` (:data:`mauv.bench.control.TABLE_ROWS`):
 ``segmented``, ``full``, ``model_based`` (the controller file's law: segmented), ``px4``; and
-``model_based_full`` (:data:`mauv.bench.control.TABLE_VARIANTS`: eq. 9.6 with the full
-quaternion error of eqs. 9.9–9.13).
+:data:`mauv.bench.control.TABLE_VARIANTS`: ``model_based_full`` (eq. 9.6 with the full
+quaternion error of eqs. 9.9–9.13) and ``model_based_full_yaw240`` (the same, yaw rate ≤ 240 °/s).
 
 :func:`static_hold` is the physical floor of the hold power: what holding an attitude at rest
 costs with the exact restoring moment and nothing else.
@@ -43,7 +43,7 @@ from mauv.bench import control as bc
 from mauv.bench import machine_info
 from mauv.sim import sitl
 
-VARIANTS = bc.TABLE_CONTROLLERS + tuple(bc.TABLE_VARIANTS)
+VARIANTS = bc.TABLE_ROWS
 #: The attitudes (roll, pitch, yaw °) the scenarios hold: ramp_step's end, mixed's first and second.
 HELD_ATTITUDES_DEG = ((0.0, 45.0, 180.0), (20.0, -30.0, 90.0), (-15.0, 20.0, -45.0))
 

@@ -22,6 +22,7 @@ from mauv.vehicle.plant import plant_derivative, rest_state
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 import energy_breakdown as eb  # noqa: E402
+import rate_limit as rl  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -63,7 +64,8 @@ def test_static_hold_is_a_plant_equilibrium(ctrl, euler_deg):
 
 def test_model_based_full_variant_flies_the_full_law(ctrl):
     """The model_based_full variant is the model-based controller with the full quaternion error;
-    the model_based row keeps the file's law."""
+    the model_based row keeps the file's law; the yaw240 variant also limits the yaw rate of both
+    the model-based reference and the cascade, and keeps the other limits and the gains."""
     from mauv.bench import control as bc
     from mauv.control.modes import controller_system
 
@@ -73,6 +75,28 @@ def test_model_based_full_variant_flies_the_full_law(ctrl):
     key, row = bc.table_controller(ctrl, "model_based")
     _, params, _ = controller_system(row, key)
     assert params["model_based"].law == ctrl.config.attitude.law
-    assert "model_based_full" in eb.VARIANTS
+    key, row = bc.table_controller(ctrl, "model_based_full_yaw240")
+    _, params, _ = controller_system(row, key)
+    expected = np.radians([*ctrl.config.attitude.max_rate_deg_s[:2], 240.0])
+    assert key == "model_based" and params["model_based"].law == "full"
+    np.testing.assert_allclose(np.asarray(params["model_based"].attitude.max_rate), expected, rtol=1e-15)
+    np.testing.assert_allclose(np.asarray(row.attitude.max_rate), expected, rtol=1e-15)
+    np.testing.assert_array_equal(np.asarray(row.attitude.gains), np.asarray(ctrl.attitude.gains))
+    np.testing.assert_array_equal(np.asarray(row.model_based.sliding_gain), np.asarray(ctrl.model_based.sliding_gain))
+    assert ctrl.config.attitude.law == "segmented" and float(ctrl.attitude.max_rate[2]) == np.radians(360.0)
+    with pytest.raises(ValueError, match="max_rate_deg_s"):
+        bc.with_attitude(ctrl, max_rate_deg_s=[180.0, 180.0, -1.0])
+    assert set(bc.TABLE_VARIANTS) <= set(eb.VARIANTS) and set(bc.TABLE_ROWS) == set(eb.VARIANTS)
     with pytest.raises(ValueError, match="allowed"):
         eb.controller_variant(ctrl, "model_based:keep-surge")
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    ((["px4"], [240.0]), "allowed full, segmented, model_based, model_based_full"),
+    ((["full"], [240.0, 0.0]), "every limit must be > 0"),
+])
+def test_rate_limit_sweep_rejects_bad_arguments_by_name(args, message):
+    """benchmarks/rate_limit.py names a bad controller or yaw limit before it flies anything."""
+    controllers, yaws = args
+    with pytest.raises(SystemExit, match=message):
+        rl.sweep(yaws, controllers, ("ramp_step",), (0,))

@@ -256,18 +256,18 @@ def bench_control(
     monte_carlo: Annotated[int, typer.Option(min=0, help="Runs of the ±spread damping/added-mass batch of the model-based controller (0: none).")] = 100,
     mc_duration: Annotated[float, typer.Option(min=2.0, help="Seconds of each Monte-Carlo run (the ramp-step; a run counts as stable when it settled within 2° and stays there).")] = 3.0,
     spread: Annotated[float, typer.Option(help="Relative spread of the plant's damping and added mass in the batch.")] = 0.2,
-    controller: Annotated[Optional[list[str]], typer.Option(help="segmented, full, model_based or px4 (repeat); default all four.")] = None,
+    controller: Annotated[Optional[list[str]], typer.Option(help="segmented, full, model_based, px4, model_based_full or model_based_full_yaw240 (repeat); default all.")] = None,
 ) -> None:
     """SITL closed-loop control: noisy sensors → attitude EKF + velocity estimator → controller →
     plant; the controllers compared on the ramp-step (Fig. 9.8) and mixed (Fig. 9.10) set-points,
     rate tracking in manual mode, and the Monte-Carlo robustness batch."""
-    from mauv.bench.control import TABLE_CONTROLLERS, control_benchmark
+    from mauv.bench.control import TABLE_ROWS, control_benchmark
 
     enable_compilation_cache()
     try:
         result = control_benchmark(
             design, suite, imu_calibrated=imu_calibrated, seeds=tuple(range(seeds)),
-            controllers=tuple(controller or TABLE_CONTROLLERS), monte_carlo=monte_carlo,
+            controllers=tuple(controller or TABLE_ROWS), monte_carlo=monte_carlo,
             monte_carlo_duration_s=mc_duration, spread=spread,
         )
     except (ConfigError, ValueError) as exc:  # the benchmark validates its arguments

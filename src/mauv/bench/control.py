@@ -56,35 +56,41 @@ HOLD_S = 0.5
 SETTLE_DEG = 2.0
 TABLE_CONTROLLERS = ("segmented", "full", "model_based", "px4")
 #: Controller rows that are not :data:`mauv.sim.sitl.CONTROLLERS` keys (``controllers=`` of
-#: :func:`control_benchmark`, ``benchmarks/energy_breakdown.py``): row → (SITL controller, attitude
-#: law, ModelBasedParams overrides). ``model_based_full`` is eq. 9.6 on the full quaternion error
-#: (eqs. 9.9–9.13), the pairing of thesis §9.2 / Figs. 9.3–9.4; ``model_based`` takes the
-#: controller file's ``attitude.law`` (segmented).
-TABLE_VARIANTS = {"model_based_full": ("model_based", "full", {})}
+#: :func:`control_benchmark`, ``benchmarks/energy_breakdown.py``): row → (SITL controller, fields of
+#: the controller file's ``[attitude]`` table replaced, :func:`with_attitude`). ``model_based_full``
+#: is eq. 9.6 on the full quaternion error (eqs. 9.9–9.13), the pairing of thesis §9.2 /
+#: Figs. 9.3–9.4; ``model_based`` takes the controller file's ``attitude.law`` (segmented).
+#: ``model_based_full_yaw240`` also turns at most 240 °/s in yaw instead of the file's 360 °/s: the
+#: energy-for-agility trade of ``benchmarks/rate_limit.py`` (docs/control.md, "Turn rate and energy").
+TABLE_VARIANTS = {
+    "model_based_full": ("model_based", {"law": "full"}),
+    "model_based_full_yaw240": ("model_based", {"law": "full", "max_rate_deg_s": [180.0, 180.0, 240.0]}),
+}
+#: Every row of the benchmark's table, in order (the default of :func:`control_benchmark`).
+TABLE_ROWS = TABLE_CONTROLLERS + tuple(TABLE_VARIANTS)
 ATTITUDE_SCENARIOS = ("ramp_step", "mixed")
 JOYSTICK_SCENARIOS = ("joystick_yaw", "joystick_mixed")
 LOG_EVERY = 4
 
 
-def with_attitude_law(ctrl, law: str, **model_based):
-    """``ctrl`` (a :class:`~mauv.control.config.ControllerSet`) with its file's ``attitude.law`` set
-    to ``law`` ('segmented' or 'full') and ``model_based`` fields of its
-    :class:`~mauv.control.model_based.ModelBasedParams` replaced. The model-based mode takes its
-    attitude error from that entry (:func:`mauv.control.modes.controller_system`); the thesis'
-    model-based controller (§9.2, Figs. 9.3–9.4) is built on the full quaternion error of eqs. 9.9–9.13."""
-    import dataclasses
+def with_attitude(ctrl, **fields):
+    """``ctrl`` (a :class:`~mauv.control.config.ControllerSet`) rebuilt from its controller file with
+    ``fields`` of the ``[attitude]`` table replaced (e.g. ``law="full"``, ``max_rate_deg_s=[…]``):
+    every parameter derived from them (the cascade's attitude loop and the model-based law's
+    reference, :func:`mauv.control.config.build_controller`) follows, and the new values are
+    validated as a file's would be."""
+    from mauv.control.config import build_controller
 
-    from mauv.core.pytree import replace
-
-    cfg = ctrl.config.model_copy(update={"attitude": ctrl.config.attitude.model_copy(update={"law": law})})
-    return dataclasses.replace(ctrl, config=cfg, model_based=replace(ctrl.model_based, **model_based))
+    cfg = ctrl.config.model_copy(update={"attitude": type(ctrl.config.attitude).model_validate(
+        {**ctrl.config.attitude.model_dump(), **fields})})
+    return build_controller(cfg, ctrl.vehicle, ctrl.report["source"])
 
 
 def table_controller(ctrl, name: str):
-    """(SITL controller key, ControllerSet) of a :data:`TABLE_CONTROLLERS` row."""
+    """(SITL controller key, ControllerSet) of a :data:`TABLE_CONTROLLERS` or :data:`TABLE_VARIANTS` row."""
     if name in TABLE_VARIANTS:
-        key, law, overrides = TABLE_VARIANTS[name]
-        return key, with_attitude_law(ctrl, law, **overrides)
+        key, fields = TABLE_VARIANTS[name]
+        return key, with_attitude(ctrl, **fields)
     return name, ctrl
 
 
@@ -282,7 +288,7 @@ def monte_carlo_batch(vp, suite, ctrl, n: int, *, controller="model_based", scen
             "unstable": [r for r in runs if not r["stable"]], "simulate_s": wall}
 
 
-def _summarise(per_seed: list[dict]) -> dict:
+def summarise_seeds(per_seed: list[dict]) -> dict:
     """Median over seeds of the scalar metrics (settle: worst seed; None if any seed did not settle)."""
     out = {}
     for k in ("overshoot_pct", "attitude_rms_deg", "final_error_deg", "energy_j", "reversals_per_s",
@@ -304,7 +310,7 @@ def control_benchmark(
     *,
     imu_calibrated: bool = True,
     seeds=(0, 1, 2),
-    controllers: tuple[str, ...] = TABLE_CONTROLLERS,
+    controllers: tuple[str, ...] = TABLE_ROWS,
     monte_carlo: int = 100,
     monte_carlo_duration_s: float = 3.0,
     spread: float = 0.2,
@@ -324,9 +330,9 @@ def control_benchmark(
     from mauv.vehicle.design import build_params, load_design
     from mauv.vehicle.plant import rest_state
 
-    unknown = [c for c in controllers if c not in TABLE_CONTROLLERS]
+    unknown = [c for c in controllers if c not in TABLE_ROWS]
     if unknown:
-        raise ValueError(f"controllers {unknown}: allowed {', '.join(TABLE_CONTROLLERS)}")
+        raise ValueError(f"controllers {unknown}: allowed {', '.join(TABLE_ROWS)}")
     seeds = tuple(int(s) for s in seeds)
     if not seeds:
         raise ValueError("seeds: give at least one seed")
@@ -362,7 +368,7 @@ def control_benchmark(
                               "peak_setpoint_deg_s": runs[0]["peak_setpoint_deg_s"],
                               "chatter_events_max": int(max(m["chatter_events"] for m in runs)), "per_seed": runs})
             else:
-                table.append({"controller": name, "scenario": scenario, **_summarise(runs), "per_seed": runs})
+                table.append({"controller": name, "scenario": scenario, **summarise_seeds(runs), "per_seed": runs})
     ramp = {row["controller"]: row for row in table if row["scenario"] == "ramp_step"}
     acc = {c: {"settle_ok": r["settle_s_worst"] is not None and r["settle_s_worst"] <= acceptance[0],
                "overshoot_ok": r["overshoot_pct"] <= acceptance[1],
@@ -370,7 +376,7 @@ def control_benchmark(
                "no_reversals_literal": all(n == 0 for n in r["reversals_per_motor_max"])} for c, r in ramp.items()}
     beats = {}
     if "px4" in ramp:
-        for c in [c for c in ("segmented", "model_based", "model_based_full") if c in ramp]:
+        for c in [c for c in ramp if c == "segmented" or c.startswith("model_based")]:
             rows = [r for r in table if r["controller"] == c]
             base = {r["scenario"]: r for r in table if r["controller"] == "px4"}
             beats[c] = {r["scenario"]: {"attitude_rms": r["attitude_rms_deg"] < base[r["scenario"]]["attitude_rms_deg"],
