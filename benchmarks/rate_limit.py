@@ -4,9 +4,10 @@
 The attitude controllers (full, segmented, and the model-based law's reference) clip their rate
 set-point per axis to ``[attitude] max_rate_deg_s`` of the controller file. A large rest-to-rest
 turn runs at that limit for most of its duration, so the limit sets the turn's rate, and with it
-the drag the rotors work against (quadratic rotational damping: drag power grows like the cube of
-the rate) and the copper loss of the torque that starts and stops the turn. Lower limits cost
-settling time and attitude RMS. This script flies the SITL loop of ``mauv bench control``
+the thrust impulse that starts and stops the turn, bought in saturation where the propellers'
+shaft power grows like T^{3/2} and the windings' copper loss like I² (the rotational drag itself
+is negligible: r1's yaw damping takes 0.04 W at 360 °/s). Lower limits cost settling time and
+attitude RMS. This script flies the SITL loop of ``mauv bench control``
 (:mod:`mauv.sim.sitl`: calibrated consumer sensors → EKF + velocity estimator → controller →
 plant) on the ``ramp_step`` and ``mixed`` scenarios for every yaw limit given, with the roll and
 pitch limits as shipped, and reports the benchmark's own metrics (:mod:`mauv.bench.control`,
@@ -16,7 +17,7 @@ once as the reference row.
 Usage: ``.venv/bin/python benchmarks/rate_limit.py [--yaw 180 240 300 360] [--seeds 3]
 [--controllers full segmented model_based model_based_full] [--scenarios ramp_step mixed] [--json]``.
 Prints one JSON line per (controller, yaw limit, scenario) with ``--json``, else a Markdown table.
-≈ 10 min for the default grid on the 2-core VM (most of it compiling each controller once).
+≈ 4 min for the default grid on the idle 2-core VM (239 s on 2026-12-25).
 """
 
 from __future__ import annotations
