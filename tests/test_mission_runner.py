@@ -247,6 +247,12 @@ def test_perception_localisation_swaps_in_the_structured_light_fix():
     in_pipe = prepare_mission("straight", "r1")
     plain = next(b for b in in_pipe.system.blocks if b.name == "guidance")
     assert not (plain.confirm_arrival or plain.drift_budget) and float(in_pipe.params["guidance"].approach_drift) == 0
+    # the dead-reckoning estimator's blockage drag follows the map's local radius (the chamber's is
+    # not the pipe's); the in-pipe one keeps the route's median radius
+    nav = next(b for b in m.system.blocks if b.name == "nav")
+    assert nav.local_pipe and c["nav.pipe_radius"] == "guidance.pipe_radius"
+    assert not next(b for b in in_pipe.system.blocks if b.name == "nav").local_pipe
+    assert "nav.pipe_radius" not in in_pipe.system.connections
     with pytest.raises(ValueError, match="allowed in-pipe, suite, perception"):
         prepare_mission("straight", "r1", localisation="sonar")
 

@@ -209,6 +209,40 @@ def test_pipe_drag_model_matches_the_world_plants_steady_in_pipe_speed(truth, r1
     assert float(a_open[0]) > 0.05  # open water: the same rotors would still accelerate the hull
 
 
+def test_the_local_pipe_model_is_the_chambers_where_the_map_says_chamber(truth, r1_params):
+    """In the lab's 300 mm chamber the world plant settles at a faster surge than in the 160 mm pipe
+    (less blockage); the estimator's model at the map's local radius (``local_pipe_model``) has zero
+    surge acceleration at the chamber's speed (brentq on the world's wrench), the pipe's model
+    brakes there. A missing or non-positive map radius keeps the pipe's."""
+    from mauv.estimation.velocity import PipeDragModel, local_pipe_model, model_acceleration
+    from mauv.vehicle.plant import PlantState, plant_derivative
+    from mauv.world.hydro import hydro_params, hydro_wrench
+
+    vp = r1_params
+    hp = hydro_params(0.12, 0.06, flow=False)
+    q = jnp.array([1.0, 0.0, 0.0, 0.0])
+    rotor = jnp.asarray(truth["rotor_speed"][-1])
+
+    def world_surge_accel(u, radius):
+        nu = jnp.array([u, 0.0, 0.0, 0.0, 0.0, 0.0])
+        wrench, _ = hydro_wrench(hp, vp, q, nu, jnp.array([1.0, 0.0, 0.0]), radius, jnp.zeros(3), 0.0)
+        x = PlantState(position=jnp.zeros(3), attitude=q, velocity=nu, rotor_speed=rotor, charge=jnp.zeros(()))
+        deriv, _ = plant_derivative(vp, x, jnp.zeros_like(rotor), wrench)
+        return float(deriv.velocity[0])
+
+    u_chamber = brentq(world_surge_accel, 1e-3, 3.0, args=(0.15,), xtol=1e-12)
+    assert u_chamber > 1.05 * brentq(world_surge_accel, 1e-3, 3.0, args=(0.08,), xtol=1e-12)
+    pipe = PipeDragModel(hydro=hp, radius=jnp.asarray(0.08))
+    nu = jnp.array([u_chamber, 0.0, 0.0])
+    local = local_pipe_model(pipe, jnp.asarray(0.15))
+    assert abs(float(model_acceleration(vp, nu, jnp.zeros(3), q, rotor, local)[0])) < 1e-9
+    assert float(model_acceleration(vp, nu, jnp.zeros(3), q, rotor, pipe)[0]) < -0.01
+    for missing in (jnp.nan, 0.0, -1.0):
+        assert float(local_pipe_model(pipe, jnp.asarray(missing)).radius) == 0.08
+    assert "pipe_radius" in VelocityEstimator("velocity", local_pipe=True).inputs
+    assert "pipe_radius" not in VelocityEstimator("velocity").inputs
+
+
 def test_a_fix_free_along_its_axis_does_not_pull_the_estimate_along_it(truth, r1_params):
     """Fixes whose component along x (the direction of travel) is 0.5 m wrong after the first 2 s,
     and that name x as their free axis: the estimator ignores that component — the x position and

@@ -552,6 +552,7 @@ def guidance_step(params: GuidanceParams, state: GuidanceState, position, attitu
         "searching": jnp.where(searching & ~done, 1.0, 0.0),
         "arrival_confirmed": jnp.where(confirmed, 1.0, 0.0),
         "approach_budget": budget,
+        "pipe_radius": radius,
     }
     return new_state, outputs
 
@@ -579,7 +580,9 @@ class GuidanceBlock(Block):
     ``speed_limit`` (m/s, the commanded speed magnitude), ``phase`` (0 out, 1 return, 2 done),
     ``done`` (0/1), ``turning`` (0/1, turning in place at a stop), ``surge_hold`` (0/1: the surge
     loop's feedback held while turning, ``turn_surge_hold``), ``heading_error`` (rad, body x to
-    the desired direction); with ``confirm_arrival`` also ``searching`` (0/1, creeping on to
+    the desired direction), ``pipe_radius`` (m, the map's wall radius at the reference point the
+    estimate projects to: what a model of the local pipe needs, e.g. the velocity estimator's
+    blockage drag); with ``confirm_arrival`` also ``searching`` (0/1, creeping on to
     confirm the arrival) and ``arrival_confirmed`` (0/1, the estimate's largest position σ within
     ``arrival_std``, or the dead-reckoning budget, item 4); with ``drift_budget`` also ``approach_budget`` (m, module docstring item 4).
     ``window``: samples searched per update (must cover the distance travelled in one period at

@@ -171,6 +171,13 @@ class PipeDragModel:
     radius: Array
 
 
+def local_pipe_model(pipe: PipeDragModel, radius) -> PipeDragModel:
+    """``pipe`` at the map's local wall ``radius`` (m) — a chamber's blockage drag is not its pipe's;
+    a non-finite or non-positive ``radius`` (no map sample yet) keeps ``pipe.radius``."""
+    ok = jnp.isfinite(radius) & (radius > 0)
+    return PipeDragModel(hydro=pipe.hydro, radius=jnp.where(ok, radius, pipe.radius))
+
+
 @dataclass(frozen=True)
 class VelocityTuning:
     """Tuning of :class:`VelocityEstimator` (see :class:`VelocityEstimatorParams`)."""
@@ -338,7 +345,10 @@ class VelocityEstimator(Block):
     ``position`` (3), ``position_count``, ``position_stamp``; with ``position_free_axis`` also
     ``position_axis`` (3, NED: the direction the fix does not measure, module docstring), and with
     ``along_fix`` ``position_axis_std`` (m: > 0 when this fix measures along the axis too, a
-    landmark) and ``position_radial`` (0/1: its radial part is measured). Static tuning:
+    landmark) and ``position_radial`` (0/1: its radial part is measured); with ``local_pipe``
+    ``pipe_radius`` (m, the map's wall radius where the estimate is, e.g. ``guidance.pipe_radius``):
+    the blockage drag of ``pipe`` then uses it instead of ``pipe.radius`` (a non-finite or
+    non-positive sample falls back to ``pipe.radius``). Static tuning:
     ``accel_gate_nis`` (χ²(3) threshold of the accelerometer gate, None: off) and
     ``accel_gate_max_rejects`` (samples).
     """
@@ -348,6 +358,7 @@ class VelocityEstimator(Block):
     use_position: bool = True
     position_free_axis: bool = False
     along_fix: bool = False
+    local_pipe: bool = False
     accel_gate_nis: float | None = None
     accel_gate_max_rejects: int = 25
     output_labels: dict = field(
@@ -384,6 +395,8 @@ class VelocityEstimator(Block):
                 names += ("position_axis",)
                 if self.along_fix:
                     names += ("position_axis_std", "position_radial")
+        if self.local_pipe:
+            names += ("pipe_radius",)
         return names
 
     def init(self, params: VelocityEstimatorParams, key) -> VelocityEstimatorState:
@@ -427,7 +440,10 @@ class VelocityEstimator(Block):
         rot = quat.rotation_matrix(q)
 
         # --- prediction over one IMU period
-        a_fn = lambda v: model_acceleration(p.vehicle, v, omega, q, rotor, p.pipe)  # noqa: E731
+        pipe = p.pipe
+        if self.local_pipe and pipe is not None:
+            pipe = local_pipe_model(pipe, inputs["pipe_radius"])
+        a_fn = lambda v: model_acceleration(p.vehicle, v, omega, q, rotor, pipe)  # noqa: E731
         jac, a_m = jax.jacfwd(lambda v: (a_fn(v), a_fn(v)), has_aux=True)(nu)
         decay = jnp.exp(-dt / p.disturbance_tau)
         x_pred = jnp.concatenate([
