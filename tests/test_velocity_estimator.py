@@ -243,6 +243,30 @@ def test_the_local_pipe_model_is_the_chambers_where_the_map_says_chamber(truth, 
     assert "pipe_radius" not in VelocityEstimator("velocity").inputs
 
 
+def test_a_local_pipe_block_flies_the_radius_it_is_given(truth, r1_params):
+    """``local_pipe`` wired: fed 0.15 m, the block with a 0.08 m ``pipe`` gives exactly the outputs of
+    a block whose pipe IS 0.15 m (and a faster surge than the 0.08 m one: less blockage drag); fed
+    NaN it gives the 0.08 m block's. Without a pipe it refuses to start, naming the field."""
+    from mauv.estimation.velocity import PipeDragModel
+    from mauv.world.hydro import hydro_params
+
+    t, inputs = _sensor_inputs(truth, seed=4)
+    n = 1000
+    t, inputs = t[:n], {k: v[:n] for k, v in inputs.items()}
+    hp = hydro_params(0.12, 0.06, flow=False)
+    p = _params(r1_params)
+    narrow, wide = (replace(p, pipe=PipeDragModel(hydro=hp, radius=jnp.asarray(r))) for r in (0.08, 0.15))
+    local = VelocityEstimator("velocity", use_position=False, local_pipe=True)
+    fed_wide = _run(local, narrow, dict(inputs, pipe_radius=np.full(n, 0.15)), t)
+    fed_nan = _run(local, narrow, dict(inputs, pipe_radius=np.full(n, np.nan)), t)
+    ref_wide, ref_narrow = _run(MODEL_ONLY, wide, inputs, t), _run(MODEL_ONLY, narrow, inputs, t)
+    np.testing.assert_array_equal(fed_wide["velocity"], ref_wide["velocity"])
+    np.testing.assert_array_equal(fed_nan["velocity"], ref_narrow["velocity"])
+    assert np.mean(ref_wide["velocity"][n // 2:, 0]) > np.mean(ref_narrow["velocity"][n // 2:, 0]) + 0.01
+    with pytest.raises(ValueError, match="local_pipe needs params.pipe"):
+        local.init(p, None)
+
+
 def test_a_fix_free_along_its_axis_does_not_pull_the_estimate_along_it(truth, r1_params):
     """Fixes whose component along x (the direction of travel) is 0.5 m wrong after the first 2 s,
     and that name x as their free axis: the estimator ignores that component — the x position and

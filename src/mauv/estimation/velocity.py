@@ -401,6 +401,9 @@ class VelocityEstimator(Block):
 
     def init(self, params: VelocityEstimatorParams, key) -> VelocityEstimatorState:
         p = params
+        if self.local_pipe and p.pipe is None:
+            raise ValueError(f"velocity estimator {self.name!r}: local_pipe needs params.pipe (a PipeDragModel: "
+                             "the pipe whose radius the map's pipe_radius replaces); got None (open water)")
         var = jnp.concatenate([
             jnp.full(3, p.velocity_std0**2),
             jnp.full(3, p.disturbance_std**2),
@@ -440,9 +443,7 @@ class VelocityEstimator(Block):
         rot = quat.rotation_matrix(q)
 
         # --- prediction over one IMU period
-        pipe = p.pipe
-        if self.local_pipe and pipe is not None:
-            pipe = local_pipe_model(pipe, inputs["pipe_radius"])
+        pipe = local_pipe_model(p.pipe, inputs["pipe_radius"]) if self.local_pipe else p.pipe
         a_fn = lambda v: model_acceleration(p.vehicle, v, omega, q, rotor, pipe)  # noqa: E731
         jac, a_m = jax.jacfwd(lambda v: (a_fn(v), a_fn(v)), has_aux=True)(nu)
         decay = jnp.exp(-dt / p.disturbance_tau)
