@@ -172,7 +172,7 @@ class Hold(Block):
 
     def step(self, params, state, inputs, t):
         return state, {"attitude_setpoint": params["attitude"], "surge_setpoint": params["surge"],
-                       "rate_feedforward": jnp.zeros(3), "surge_hold": jnp.zeros(())}
+                       "rate_feedforward": jnp.zeros(3), "surge_hold": jnp.zeros(()), "surge_crawl": jnp.zeros(())}
 
 
 def test_wired_cascade_turns_the_plant_to_the_setpoint(ctrl):

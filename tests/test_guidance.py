@@ -722,6 +722,37 @@ def test_the_final_approach_creeps_over_the_dead_reckoning_budget():
         _params(ref, approach_drift=-0.1)
 
 
+def test_the_crawl_floor_is_asked_for_only_on_the_blind_final_creep():
+    """``surge_crawl`` (the surge loop's crawl floor) is 1 exactly while creeping onto the
+    unconfirmed last stop — inside the dead-reckoning budget (0.2 m to go, budget 0.24 m) and
+    searching past the end — and 0 at cruise, once a landmark has confirmed the estimate, once
+    done, and always with ``crawl_floor`` off (the default); a non-boolean flag is named."""
+    ref = _straight_to_an_end()
+    step = jax.jit(lambda p, s, pos, vel, n: BUDGETED.step(
+        p, s, {"position": pos, "attitude": _heading_q(EX), "velocity": vel, "position_std_max": 1.0,
+               "landmarks": n}, 0.0))
+    fast, creep, rest = jnp.array([0.2, 0.0, 0.0]), jnp.array([0.03, 0.0, 0.0]), jnp.zeros(3)
+
+    def flags(floor, path):
+        params = _params(ref, creep_speed=0.03, approach_drift=0.3, arrival_std=0.02, crawl_floor=floor)
+        state, seen = BUDGETED.init(params, None), []
+        for x, vel, n in path:
+            state, out = step(params, state, jnp.array([x, 0.0, 0.0]), vel, n)
+            seen.append((float(out["surge_crawl"]), float(out["searching"]), float(out["done"])))
+        return seen
+
+    blind = ((0.6, fast, 0.0), (0.8, creep, 0.0), (1.0, rest, 0.0), (1.2, creep, 0.0), (2.05, creep, 0.0))
+    seen = flags(True, blind)
+    assert [c for c, _, _ in seen] == [0.0, 1.0, 1.0, 1.0, 0.0]
+    assert seen[2][1] == 1.0 and seen[3][1] == 1.0 and seen[4][2] == 1.0  # searching, then the search ends
+    landmark = ((0.6, fast, 0.0), (0.8, creep, 0.0), (0.95, creep, 1.0), (1.0, rest, 1.0))  # 5 cm before the end
+    seen = flags(True, landmark)
+    assert [c for c, _, _ in seen] == [0.0, 1.0, 0.0, 0.0] and seen[-1][2] == 1.0
+    assert all(c == 0.0 for c, _, _ in flags(False, blind))
+    with pytest.raises(ValueError, match="crawl_floor"):
+        _params(ref, crawl_floor=1.0)
+
+
 @pytree_dataclass
 class DeadReckoningParams:
     lead: jnp.ndarray        # m the estimate runs ahead along +x until the end is in sight

@@ -247,6 +247,9 @@ def test_perception_localisation_swaps_in_the_structured_light_fix():
     in_pipe = prepare_mission("straight", "r1")
     plain = next(b for b in in_pipe.system.blocks if b.name == "guidance")
     assert not (plain.confirm_arrival or plain.drift_budget) and float(in_pipe.params["guidance"].approach_drift) == 0
+    # the blind final creep asks the surge loop for its crawl floor, wired guidance → setpoint → surge
+    assert float(m.params["guidance"].crawl_floor) == 1.0 and float(in_pipe.params["guidance"].crawl_floor) == 0.0
+    assert c["setpoint.surge_crawl"] == "guidance.surge_crawl" and c["surge.surge_crawl"] == "setpoint.surge_crawl"
     # the dead-reckoning estimator's blockage drag follows the map's local radius (the chamber's is
     # not the pipe's); the in-pipe one keeps the route's median radius
     nav = next(b for b in m.system.blocks if b.name == "nav")

@@ -45,3 +45,39 @@ def test_hold_gives_the_restoring_feedforward_alone(heavy):
     # a non-finite hold is no hold
     _, force_nan, _ = step(heavy, state, 0.0, np.array([0.5, 0.0, 0.0]), np.zeros(3), q, 11.1, np.nan)
     assert float(force_nan) < rest - 0.1
+
+
+
+def _converged(p, setpoint, q, velocity, crawl, steps=1500):
+    """The loop after ``steps`` updates at ``setpoint`` with the estimate held at ``velocity`` and
+    the crawl flag ``crawl`` (the reference model has converged: 1500 × 4 ms = 13 T_r)."""
+    step = jax.jit(surge_step)
+    state = surge_init(p)
+    for _ in range(steps):
+        state, force, _ = step(p, state, setpoint, np.array([velocity, 0.0, 0.0]), np.zeros(3), q, 11.1, 0.0, crawl)
+    return state, float(force)
+
+
+def test_the_crawl_floor_keeps_the_feedforward_against_a_wrong_estimate(heavy):
+    """With the crawl floor a set-point's force never falls below (above, backing up) the model's
+    own X_ff = d_lin u + d_quad u|u| + (W − B) sin θ (eq. 9.6, surge row), however fast the
+    estimate says the hull goes — the wrong-estimate reversal of the lab's final approach — and
+    the integrator does not wind while it binds; a stall (estimate slower than the set-point)
+    still gets the feedback's push. Without the flag the loop brakes on the same error."""
+    theta = math.radians(3.0)
+    q = quat.from_euler(0.0, theta, 0.0)
+    vp = heavy.model
+    ff = lambda u: float(vp.d_lin[0]) * u + float(vp.d_quad[0]) * u * abs(u) + 0.2 * math.sin(theta)  # noqa: E731
+    for sp in (0.03, 0.1):
+        state, force = _converged(heavy, sp, q, sp + 0.05, 1.0)  # the estimate 0.05 m/s too fast
+        assert force == pytest.approx(ff(sp), abs=1e-5)  # the reference converged to 1e-5 N
+        assert abs(float(state.integral[0])) < 0.05 * 4e-3 * 10  # gated: at most ~10 updates' worth
+        _, free = _converged(heavy, sp, q, sp + 0.05, 0.0)
+        assert free < ff(sp) - 0.02  # without the floor the feedback brakes: the reversal
+    _, stalled = _converged(heavy, 0.03, q, 0.0, 1.0)  # the estimate says stopped: push
+    assert stalled > ff(0.03) + 0.02
+    _, back = _converged(heavy, -0.03, q, -0.08, 1.0)  # backing up, too fast backwards
+    assert back == pytest.approx(ff(-0.03), abs=1e-5)
+    _, nan_flag = _converged(heavy, 0.03, q, 0.08, np.nan)  # a non-finite flag is no floor
+    _, off = _converged(heavy, 0.03, q, 0.08, 0.0)
+    assert nan_flag == off

@@ -86,6 +86,11 @@ Law, per update (period h = 1/rate_hz):
    second after the end's landmark had put the estimate within 3 mm. So the arrival also counts
    as confirmed while B ≤ ``arrival_std`` (a landmark within ``arrival_std``/``approach_drift``
    of travel; ``approach_drift`` > 0). Output ``approach_budget`` (m).
+   **Crawl floor** (``crawl_floor``): while creeping onto a last stop not yet confirmed (inside
+   the budget, or searching past it) the output ``surge_crawl`` = 1 asks the surge loop not to
+   let its feedback oppose the creep's feed-forward (:mod:`mauv.control.surge`): there the
+   velocity estimate is dead reckoned at a speed where the model hardly pins it, and a loop closed
+   on it drove the hull backwards, away from the end it was looking for.
 5. **Rate feed-forward** (``rate_feedforward`` gain, 0 = off): the set-point's x axis follows the
    lead tangent t(s) while the reference point moves along +s at the commanded speed v, so it
    turns at ω = v · t × dt/ds (NED; the same for both heading signs, since x = ±t), output in the
@@ -145,7 +150,8 @@ class GuidanceParams:
     item 4); ``approach_drift`` (dimensionless, the dead-reckoning budget of a ``drift_budget``
     block per metre travelled since the last landmark, item 4); ``turn_rate`` (rad/s) /
     ``turn_accel`` (rad/s²): the turn in place's slew limits (item 4); ``turn_surge_hold`` (1 / 0: hold the surge loop's feedback while turning in place, or
-    not; item 4); ``dt`` (s, the block period).
+    not; item 4); ``crawl_floor`` (1 / 0: ask the surge loop for its crawl floor while creeping
+    onto an unconfirmed last stop, item 4); ``dt`` (s, the block period).
     """
 
     reference: Any
@@ -176,6 +182,7 @@ class GuidanceParams:
     turn_rate: Array = math.radians(120.0)
     turn_accel: Array = math.radians(240.0)
     turn_surge_hold: Array = 1.0
+    crawl_floor: Array = 0.0
 
 
 def guidance_params(reference, *, hull_radius: float, rate_hz: float = 50.0, lookahead: float = 0.1,
@@ -188,7 +195,8 @@ def guidance_params(reference, *, hull_radius: float, rate_hz: float = 50.0, loo
                     slowdown_filter: float = 1.0, cross_track_damping: float = 0.0,
                     rate_feedforward: float = 0.0, stop_dwell: float = 0.0, arrival_std: float = 0.02,
                     arrival_search: float = 1.0, approach_drift: float = 0.0, turn_rate_deg_s: float = 120.0,
-                    turn_accel_deg_s2: float = 240.0, turn_surge_hold: bool = True) -> GuidanceParams:
+                    turn_accel_deg_s2: float = 240.0, turn_surge_hold: bool = True,
+                    crawl_floor: bool = False) -> GuidanceParams:
     """:class:`GuidanceParams` with the documented defaults; every value checked (ValueError names it)."""
     reverse_lookahead = lookahead if reverse_lookahead is None else reverse_lookahead
     values = dict(hull_radius=hull_radius, rate_hz=rate_hz, lookahead=lookahead, reverse_lookahead=reverse_lookahead,
@@ -209,8 +217,9 @@ def guidance_params(reference, *, hull_radius: float, rate_hz: float = 50.0, loo
             raise ValueError(f"guidance: {key} = {value}: must be a finite number ≥ 0")
     if not 0.0 <= min_speed_factor <= 1.0:
         raise ValueError(f"guidance: min_speed_factor = {min_speed_factor}: allowed 0 … 1")
-    if not isinstance(turn_surge_hold, (bool, np.bool_)):
-        raise ValueError(f"guidance: turn_surge_hold = {turn_surge_hold!r}: allowed True or False")
+    for key, flag in (("turn_surge_hold", turn_surge_hold), ("crawl_floor", crawl_floor)):
+        if not isinstance(flag, (bool, np.bool_)):
+            raise ValueError(f"guidance: {key} = {flag!r}: allowed True or False")
     f = lambda x: np.asarray(float(x))  # noqa: E731
     return GuidanceParams(reference=reference, lookahead=f(lookahead), reverse_lookahead=f(reverse_lookahead),
                           integral_gain=f(integral_gain),
@@ -225,7 +234,8 @@ def guidance_params(reference, *, hull_radius: float, rate_hz: float = 50.0, loo
                           arrival_std=f(arrival_std), arrival_search=f(arrival_search),
                           approach_drift=f(approach_drift),
                           turn_rate=f(np.radians(turn_rate_deg_s)), turn_accel=f(np.radians(turn_accel_deg_s2)),
-                          turn_surge_hold=f(1.0 if turn_surge_hold else 0.0))
+                          turn_surge_hold=f(1.0 if turn_surge_hold else 0.0),
+                          crawl_floor=f(1.0 if crawl_floor else 0.0))
 
 
 @pytree_dataclass
@@ -547,6 +557,8 @@ def guidance_step(params: GuidanceParams, state: GuidanceState, position, attitu
         "done": jnp.where(done, 1.0, 0.0),
         "turning": jnp.where(turning & ~release, 1.0, 0.0),
         "surge_hold": jnp.where(turning & ~release & ~done, params.turn_surge_hold, 0.0),
+        # creeping onto the last stop on dead reckoning (item 4): the surge loop's crawl floor
+        "surge_crawl": jnp.where(final & ~confirmed & (wary | searching) & ~turning & ~done, params.crawl_floor, 0.0),
         "heading_error": alpha,
         "rate_feedforward": omega_ff,
         "searching": jnp.where(searching & ~done, 1.0, 0.0),
@@ -579,7 +591,9 @@ class GuidanceBlock(Block):
     ``reference_position`` (3), ``reference_tangent`` (3), ``cross_track`` (3, NED m),
     ``speed_limit`` (m/s, the commanded speed magnitude), ``phase`` (0 out, 1 return, 2 done),
     ``done`` (0/1), ``turning`` (0/1, turning in place at a stop), ``surge_hold`` (0/1: the surge
-    loop's feedback held while turning, ``turn_surge_hold``), ``heading_error`` (rad, body x to
+    loop's feedback held while turning, ``turn_surge_hold``), ``surge_crawl`` (0/1: the surge
+    loop's crawl floor while creeping onto an unconfirmed last stop, ``crawl_floor``, item 4),
+    ``heading_error`` (rad, body x to
     the desired direction), ``pipe_radius`` (m, the map's wall radius at the reference point the
     estimate projects to: what a model of the local pipe needs, e.g. the velocity estimator's
     blockage drag); with ``confirm_arrival`` also ``searching`` (0/1, creeping on to

@@ -7,12 +7,12 @@ guidance signals by name, never plant state — wire them with ``System`` connec
 |---|---|---|
 | :class:`RateController` (250 Hz) | ``rate_setpoint`` (3), ``thrust_setpoint`` (N), ``rates`` (3), ``velocity`` (3), ``attitude`` (4), ``battery_voltage`` | ``throttle`` (n), ``wrench_request`` (4), ``wrench_achieved`` (4), ``torque_limit_low/high`` (3), ``pitch_yaw_scale``, ``rate_reference`` (3) |
 | :class:`AttitudeController` (100 Hz) | ``attitude`` (4), ``rates`` (3), ``attitude_setpoint`` (4) | ``rate_setpoint`` (3), ``error_angle``, ``latched`` |
-| :class:`SurgeController` (250 Hz) | ``surge_setpoint`` (m/s), ``surge_hold`` (0/1: feed-forward only, integrator frozen), ``velocity``, ``rates``, ``attitude``, ``battery_voltage`` | ``thrust_setpoint`` (N), ``surge_reference`` |
+| :class:`SurgeController` (250 Hz) | ``surge_setpoint`` (m/s), ``surge_hold`` (0/1: feed-forward only, integrator frozen), ``surge_crawl`` (0/1: the crawl floor, feedback never against the feed-forward), ``velocity``, ``rates``, ``attitude``, ``battery_voltage`` | ``thrust_setpoint`` (N), ``surge_reference`` |
 | :class:`ModelBasedController` (250 Hz) | ``attitude_setpoint``, ``surge_setpoint``, ``attitude``, ``rates``, ``velocity``, ``battery_voltage`` | ``throttle``, ``wrench_request``, ``wrench_achieved``, ``velocity_reference`` (4), ``pitch_yaw_scale``, ``error_angle`` |
 | :class:`Px4AttitudeController` (250 Hz) | ``attitude_setpoint``, ``thrust_setpoint``, ``attitude``, ``rates``, ``velocity``, ``battery_voltage`` | same as :class:`RateController` |
 | :class:`ManualRates` | ``stick`` (4: surge, roll, pitch, yaw ∈ [−1, 1]) | ``rate_setpoint``, ``thrust_setpoint``, ``surge_setpoint`` |
 | :class:`Stabilised` | ``stick``, ``attitude`` | ``attitude_setpoint`` (roll/pitch from the sticks, heading integrated from the yaw stick), ``thrust_setpoint``, ``surge_setpoint`` |
-| :class:`ExternalSetpoint` | ``attitude_setpoint``, ``surge_setpoint``, ``rate_feedforward``, ``surge_hold`` (from guidance) | the same, sanitised (normalised; a non-finite sample holds the last good one; a non-finite feed-forward or hold is 0) |
+| :class:`ExternalSetpoint` | ``attitude_setpoint``, ``surge_setpoint``, ``rate_feedforward``, ``surge_hold``, ``surge_crawl`` (from guidance) | the same, sanitised (normalised; a non-finite sample holds the last good one; a non-finite feed-forward, hold or crawl flag is 0) |
 
 Modes: *manual* = ManualRates → RateController (thrust + rates from the sticks, rates scaled by
 ``[manual] max_rate_deg_s``, 2π rad/s in yaw as in the thesis); *stabilised* = Stabilised →
@@ -45,7 +45,7 @@ Array = Any
 #: traces with the scalar placeholders the runner uses while it resolves a feedback loop's shapes.
 SHAPES = {"rate_setpoint": (3,), "thrust_setpoint": (), "rates": (3,), "velocity": (3,), "attitude": (4,),
           "battery_voltage": (), "attitude_setpoint": (4,), "surge_setpoint": (), "stick": (4,),
-          "rate_feedforward": (3,), "surge_hold": ()}
+          "rate_feedforward": (3,), "surge_hold": (), "surge_crawl": ()}
 
 
 def _shaped(inputs):
@@ -111,7 +111,7 @@ class SurgeController(Block):
     """Surge-velocity loop of :mod:`mauv.control.surge`. Params: :class:`~mauv.control.surge.SurgeParams`."""
 
     rate_hz: float | None = 250.0
-    inputs: ClassVar[tuple[str, ...]] = ("surge_setpoint", "surge_hold", "velocity", "rates", "attitude",
+    inputs: ClassVar[tuple[str, ...]] = ("surge_setpoint", "surge_hold", "surge_crawl", "velocity", "rates", "attitude",
                                          "battery_voltage")
 
     def init(self, params, key):
@@ -121,7 +121,7 @@ class SurgeController(Block):
         inputs = _shaped(inputs)
         q = _unit_quaternion(inputs["attitude"], jnp.asarray([1.0, 0.0, 0.0, 0.0]))
         state, force, ref = surge_step(params, state, inputs["surge_setpoint"], inputs["velocity"], inputs["rates"], q,
-                                       inputs["battery_voltage"], inputs["surge_hold"])
+                                       inputs["battery_voltage"], inputs["surge_hold"], inputs["surge_crawl"])
         return state, {"thrust_setpoint": force, "surge_reference": ref}
 
 
@@ -244,10 +244,12 @@ class Stabilised(Block):
 
 @dataclass(frozen=True)
 class ExternalSetpoint(Block):
-    """External set-points (guidance): attitude (4), surge speed (m/s), rate feed-forward (3) and the
-    surge hold (0/1, :mod:`mauv.control.surge`), sanitised; state: last good sample."""
+    """External set-points (guidance): attitude (4), surge speed (m/s), rate feed-forward (3), the
+    surge hold and the crawl floor (0/1 each, :mod:`mauv.control.surge`), sanitised; state: last
+    good sample."""
 
-    inputs: ClassVar[tuple[str, ...]] = ("attitude_setpoint", "surge_setpoint", "rate_feedforward", "surge_hold")
+    inputs: ClassVar[tuple[str, ...]] = ("attitude_setpoint", "surge_setpoint", "rate_feedforward", "surge_hold",
+                                         "surge_crawl")
 
     def init(self, params, key):
         return (jnp.asarray([1.0, 0.0, 0.0, 0.0]), jnp.zeros(()))
@@ -259,7 +261,9 @@ class ExternalSetpoint(Block):
         u = jnp.where(jnp.isfinite(inputs["surge_setpoint"]), inputs["surge_setpoint"], last_u)
         ff = jnp.where(jnp.isfinite(inputs["rate_feedforward"]), inputs["rate_feedforward"], 0.0)
         hold = jnp.where(jnp.isfinite(inputs["surge_hold"]), inputs["surge_hold"], 0.0)
-        return (q, u), {"attitude_setpoint": q, "surge_setpoint": u, "rate_feedforward": ff, "surge_hold": hold}
+        crawl = jnp.where(jnp.isfinite(inputs["surge_crawl"]), inputs["surge_crawl"], 0.0)
+        return (q, u), {"attitude_setpoint": q, "surge_setpoint": u, "rate_feedforward": ff, "surge_hold": hold,
+                        "surge_crawl": crawl}
 
 
 def manual_params(ctrl: ControllerSet, dt: float) -> ManualParams:
@@ -285,6 +289,7 @@ DEFAULT_SOURCES = {
     "guidance_surge": "guidance.surge_setpoint",
     "guidance_rate_feedforward": "guidance.rate_feedforward",
     "guidance_surge_hold": "guidance.surge_hold",
+    "guidance_surge_crawl": "guidance.surge_crawl",
 }
 
 
@@ -335,6 +340,7 @@ def controller_system(ctrl: ControllerSet, mode: str, law: str | None = None, so
         conn["setpoint.surge_setpoint"] = src["guidance_surge"]
         conn["setpoint.rate_feedforward"] = src["guidance_rate_feedforward"]
         conn["setpoint.surge_hold"] = src["guidance_surge_hold"]
+        conn["setpoint.surge_crawl"] = src["guidance_surge_crawl"]
         if mode == "model_based":
             blocks.append(ModelBasedController("model_based", rate_hz=rate_hz))
             mb = ctrl.model_based
@@ -349,6 +355,7 @@ def controller_system(ctrl: ControllerSet, mode: str, law: str | None = None, so
         wire("surge", ("velocity", "rates", "attitude", "battery_voltage"))
         conn["surge.surge_setpoint"] = "setpoint.surge_setpoint"
         conn["surge.surge_hold"] = "setpoint.surge_hold"
+        conn["surge.surge_crawl"] = "setpoint.surge_crawl"
         if mode == "px4":
             blocks.append(Px4AttitudeController("rate", rate_hz=rate_hz))
             params["rate"] = Px4Params(kp=ctrl.px4_kp, kd=ctrl.px4_kd, torque_max=ctrl.px4_torque_max, model=ctrl.vehicle,

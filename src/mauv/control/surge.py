@@ -18,6 +18,20 @@ the pipe. The feedback on a noisy velocity estimate (≈ 10 mm/s RMS in the lab 
 the thrust set-point by ±0.1 N there, and the thrusters' surge impulse over the lab's 180° turn
 (−15 mN·s across the chamber, seed 0) was the hull's 7.5 mm/s of sideslip after it
 (docs/mission.md, guidance item 4).
+
+**Crawl floor** (``crawl`` > 0.5, guidance's ``surge_crawl``: a dead-reckoned creep onto the
+mission's last stop): for a set-point u_sp ≠ 0 the feedback may add to the feed-forward in the
+set-point's direction but never take from it — the surge force is limited to X ≥ X_ff (u_sp > 0)
+or X ≤ X_ff (u_sp < 0), a tightened output limit, so the integrator's saturation gate freezes it
+while the floor binds. Creeping on dead reckoning the velocity estimate is the least reliable
+signal in the loop (the damping's restoring slope is a tenth of cruise, and a 0.06° tilt error
+leaks 0.01 m/s² of gravity into the surge: docs/perception.md, "The crawl floor"), while the
+force the creep needs is a few mN (1 mN for 0.03 m/s in open water): closed on an estimate
+0.03–0.07 m/s too fast the loop held ≈ −0.015 N and drove the hull *backwards* at 0.02–0.06 m/s,
+away from the end it was creeping to (the lab perception mission, seed 0, 2026-12-25). X_ff
+contains M₁₁ u̇_r, so the reference still brakes from cruise to the creep. Only the guidance
+knows when the estimate is blind: applied at every slow set-point (stops at tees, the target)
+the floor also took away the braking that a hull running ahead of its reference needs.
 """
 
 from __future__ import annotations
@@ -57,8 +71,10 @@ def surge_init(p: SurgeParams) -> PIDState:
     return pid_init(p.pid)
 
 
-def surge_step(p: SurgeParams, s: PIDState, surge_setpoint, velocity, rates, attitude, battery_voltage, hold=0.0):
-    """One surge-loop update → (state, X (N), reference speed (m/s)); ``hold`` as in the module docstring."""
+def surge_step(p: SurgeParams, s: PIDState, surge_setpoint, velocity, rates, attitude, battery_voltage, hold=0.0,
+               crawl=0.0):
+    """One surge-loop update → (state, X (N), reference speed (m/s)); ``hold`` and ``crawl`` (the
+    crawl floor) as in the module docstring (a non-finite flag is 0)."""
     sp = jnp.clip(jnp.where(jnp.isfinite(surge_setpoint), surge_setpoint, 0.0), -p.max_speed, p.max_speed)
     sp = jnp.reshape(sp, (1,))
     velocity = jnp.where(jnp.isfinite(velocity), velocity, 0.0)
@@ -69,7 +85,13 @@ def surge_step(p: SurgeParams, s: PIDState, surge_setpoint, velocity, rates, att
     refs = reference_step(p.pid, s, sp)
     r0, r1, r_dot, y0, _ = refs
     ff = surge_feedforward(p.model, 0.5 * (r0 + r1)[0], r_dot[0], attitude)
-    state, force, _ = pid_step(p.pid, s, sp, refs, velocity[:1], jnp.reshape(ff, (1,)), lower[:1], upper[:1])
+    low, high = lower[:1], upper[:1]
+    # the crawl floor (module docstring): the feedback never opposes a crawl set-point's feed-forward
+    crawl = jnp.where(jnp.isfinite(crawl), crawl, 0.0) > 0.5
+    ff_in = jnp.clip(ff, low, high)
+    low = jnp.where(crawl & (sp > 0.0), ff_in, low)
+    high = jnp.where(crawl & (sp < 0.0), ff_in, high)
+    state, force, _ = pid_step(p.pid, s, sp, refs, velocity[:1], jnp.reshape(ff, (1,)), low, high)
     held = jnp.where(jnp.isfinite(hold), hold, 0.0) > 0.5
     rest = jnp.clip(surge_feedforward(p.model, 0.0, 0.0, attitude), lower[0], upper[0])
     state = replace(state, integral=jnp.where(held, s.integral, state.integral))

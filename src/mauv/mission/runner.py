@@ -72,8 +72,12 @@ PERCEPTION_DISTURBANCE_STD = (0.03, 0.3, 0.3)
 #: :mod:`mauv.control.guidance` item 4). assumed: the surge model's error ≤ 10 % of the distance —
 #: the lab mission's estimate was 3 % off at the end of the 5.8 m main_1 without a stall (0.18 m),
 #: 15–35 % where the hull slid on the wall. Flown on three plants (docs/perception.md, "The final
-#: approach"): 1/3 complete against 0/3 without; 0.2 did the same.
-PERCEPTION_GUIDANCE: dict = {"approach_drift": 0.1}
+#: approach"): 1/3 complete against 0/3 without; 0.2 did the same. crawl_floor: on that creep the
+#: surge feedback may not oppose the creep's feed-forward (mauv.control.surge, "Crawl floor"):
+#: closed on the dead-reckoned estimate the loop had driven the hull backwards, away from the end;
+#: six plants with common random numbers (docs/perception.md, "The crawl floor"): 5/6 complete
+#: against 4/6, home missed by at most 0.066 m against 1.85 m.
+PERCEPTION_GUIDANCE: dict = {"approach_drift": 0.1, "crawl_floor": True}
 PERCEPTION_RIG = "r1_pipe"
 LOCALISATION = ("in-pipe", "suite", "perception")
 LOG_RATE_HZ = 50.0

@@ -90,7 +90,7 @@ class SetpointSource(Block):
 
     Outputs ``attitude_setpoint`` (4, body→NED), ``surge_setpoint`` (m/s), ``stick`` (4), the
     plant's external ``wrench`` (6, zero: open water), ``rate_feedforward`` (3, zero) and
-    ``surge_hold`` (0: the surge loop always closed).
+    ``surge_hold`` and ``surge_crawl`` (0: the surge loop always closed, no crawl floor).
     """
 
     inputs: ClassVar[tuple[str, ...]] = ()
@@ -106,7 +106,7 @@ class SetpointSource(Block):
         stick = jnp.stack([interp(params.stick[:, i]) for i in range(4)])
         return state, {"attitude_setpoint": quat.from_euler(euler[0], euler[1], euler[2]),
                        "surge_setpoint": interp(params.surge), "stick": stick, "wrench": jnp.zeros(6),
-                       "rate_feedforward": jnp.zeros(3), "surge_hold": jnp.zeros(())}
+                       "rate_feedforward": jnp.zeros(3), "surge_hold": jnp.zeros(()), "surge_crawl": jnp.zeros(())}
 
 
 def schedule(name: str) -> tuple[SetpointSchedule, np.ndarray]:
