@@ -27,8 +27,9 @@ while the floor binds. Creeping on dead reckoning the velocity estimate is the l
 signal in the loop (the damping's restoring slope is a tenth of cruise, and a 0.06° tilt error
 leaks 0.01 m/s² of gravity into the surge: docs/perception.md, "The crawl floor"), while the
 force the creep needs is a few mN (1 mN for 0.03 m/s in open water): closed on an estimate
-0.03–0.07 m/s too fast the loop held ≈ −0.015 N and drove the hull *backwards* at 0.02–0.06 m/s,
-away from the end it was creeping to (the lab perception mission, seed 0, 2026-12-25). X_ff
+0.03–0.07 m/s too fast the loop asked −0.002 N on average (−0.004 N achieved) and drove the hull
+*backwards* at 0.02–0.06 m/s, away from the end it was creeping to (the lab perception mission,
+seed 0, 2026-12-25). X_ff
 contains M₁₁ u̇_r, so the reference still brakes from cruise to the creep. Only the guidance
 knows when the estimate is blind: applied at every slow set-point (stops at tees, the target)
 the floor also took away the braking that a hull running ahead of its reference needs.

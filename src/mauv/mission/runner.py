@@ -76,7 +76,8 @@ PERCEPTION_DISTURBANCE_STD = (0.03, 0.3, 0.3)
 #: surge feedback may not oppose the creep's feed-forward (mauv.control.surge, "Crawl floor"):
 #: closed on the dead-reckoned estimate the loop had driven the hull backwards, away from the end;
 #: six plants with common random numbers (docs/perception.md, "The crawl floor"): 5/6 complete
-#: against 4/6, home missed by at most 0.066 m against 1.85 m.
+#: against 4/6, home missed by at most 0.066 m against 1.85 m (with the benchmark's two seeds 5/8
+#: either way, but no run ends more than 7 cm from home).
 PERCEPTION_GUIDANCE: dict = {"approach_drift": 0.1, "crawl_floor": True}
 PERCEPTION_RIG = "r1_pipe"
 LOCALISATION = ("in-pipe", "suite", "perception")
