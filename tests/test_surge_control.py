@@ -47,14 +47,15 @@ def test_hold_gives_the_restoring_feedforward_alone(heavy):
     assert float(force_nan) < rest - 0.1
 
 
+_STEP = jax.jit(surge_step)
+
 
 def _converged(p, setpoint, q, velocity, crawl, steps=1500):
     """The loop after ``steps`` updates at ``setpoint`` with the estimate held at ``velocity`` and
     the crawl flag ``crawl`` (the reference model has converged: 1500 × 4 ms = 13 T_r)."""
-    step = jax.jit(surge_step)
     state = surge_init(p)
     for _ in range(steps):
-        state, force, _ = step(p, state, setpoint, np.array([velocity, 0.0, 0.0]), np.zeros(3), q, 11.1, 0.0, crawl)
+        state, force, _ = _STEP(p, state, setpoint, np.array([velocity, 0.0, 0.0]), np.zeros(3), q, 11.1, 0.0, crawl)
     return state, float(force)
 
 
