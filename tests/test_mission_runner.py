@@ -256,6 +256,8 @@ def test_perception_localisation_swaps_in_the_structured_light_fix():
     assert nav.local_pipe and c["nav.pipe_radius"] == "guidance.pipe_radius"
     assert not next(b for b in in_pipe.system.blocks if b.name == "nav").local_pipe
     assert "nav.pipe_radius" not in in_pipe.system.connections
+    # and it is held behind the light the camera still sees ahead (one-sided bounds)
+    assert nav.along_bound and c["nav.position_axis_bound"] == "position.along_bound"
     with pytest.raises(ValueError, match="allowed in-pipe, suite, perception"):
         prepare_mission("straight", "r1", localisation="sonar")
 

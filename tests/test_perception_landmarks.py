@@ -320,3 +320,34 @@ def test_an_estimate_past_the_tee_still_measures_the_branch_opening(lab):
         assert np.all(np.abs(err) <= math.sqrt(3.0) * out["along_std"][ok] + 1e-3), (shift, err)
         counts.append(int(ok.sum()))
     assert counts[0] >= 5 and counts[1] == counts[0] and counts[2] == counts[0], counts
+
+
+def test_an_estimate_past_the_light_still_seen_ahead_gets_a_one_sided_bound(lab):
+    """The creep onto the lab's home end (main_1 towards its open end at s = 0, 0.03 m/s, σ = 0.5 px)
+    with the estimate 0.1 / 0.3 m AHEAD of the truth, where the estimated rings would already have
+    left the pipe: while all the light is still on the wall every frame delivers a one-sided bound
+    (landmarks, step 6) — never a landmark (``along_valid`` 0), its ``map_axis`` pointing ahead —
+    that the truth satisfies (a·p ≤ a·z within 3σ), and that is tight: in the last frame before the
+    light is lost the truth is within 1 mm of it (the camera then stands where its far ring leaves
+    the pipe). Once the light is lost the landmarks take over, the same frames as with the estimate
+    at or behind the truth; an estimate at or behind the truth is never bounded."""
+    _, pr = _prim(lab, "main_1")
+    ahead = -pr.e1
+    reference = None
+    for shift in (0.1, 0.3, 0.0, -0.3):
+        s_true, out = _frames(lab, "main_1", -1, 0.03, 0.15, 120, sigma_px=0.5, est_shift=shift)
+        bound, landmark = out["along_bound"] > 0, out["along_valid"]
+        first = int(np.argmax(landmark))
+        assert landmark.sum() >= 5 and not np.any(bound & landmark)
+        reference = landmark if reference is None else reference
+        np.testing.assert_array_equal(landmark, reference)
+        if shift <= 0.0:
+            assert not bound.any(), shift
+            continue
+        assert bound[:first].all() and not bound[first:].any(), shift
+        np.testing.assert_allclose(out["map_axis"][bound], np.broadcast_to(ahead, (bound.sum(), 3)), atol=1e-12)
+        assert np.all(out["along_std"][bound] == 0.0)
+        p_true = pr.origin + s_true[:, None] * pr.e1
+        slack = (out["fix"][bound] - p_true[bound]) @ ahead  # ≥ 0: the truth behind its bound
+        assert np.all(slack >= -3.0 * out["along_bound"][bound] - lm.CUT_TOL_M), (shift, slack.min())
+        assert abs(slack[-1]) < 1e-3, slack[-1]

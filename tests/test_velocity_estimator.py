@@ -400,3 +400,49 @@ def test_model_noise_is_per_body_axis_and_rejects_nonsense_by_name(r1_params):
     for bad in (0.0, -0.01, math.nan, (0.05, 0.01), (0.05, 0.01, -1.0), "0.01"):
         with pytest.raises(ValueError, match="model_noise="):
             VelocityTuning(model_noise=bad)
+
+
+def test_one_sided_bounds_hold_the_estimate_behind_them_and_leave_its_sigma(truth, r1_params):
+    """An estimator whose model has 30 % too little damping dead-reckons ahead of the hull along x
+    (fixes free along x). Every fix also bounds x from above, 2 cm ahead of the true position
+    (``position_axis_bound`` = 1 mm, axis +x: a·p ≤ a·z): after each bound the estimate is no more
+    than 2 cm + 3 mm ahead of the truth (delay-compensated at the fix's stamp), where without them it
+    runs ≥ 0.1 m ahead; the bound is no landmark (none counted) and leaves the covariance as it is
+    (σ_x grows as without bounds, within 2 %). Bounds 3 m ahead, which the estimate satisfies (it
+    leads by up to 1.3 m without bounds), change nothing at all."""
+    t, inputs = _sensor_inputs(truth, seed=6)
+    vp = replace(r1_params, d_lin=0.7 * np.asarray(r1_params.d_lin), d_quad=0.7 * np.asarray(r1_params.d_quad))
+    p = _params(vp)
+    stamp_k = np.clip(np.round(inputs["position_stamp"] * RATE).astype(int), 0, N - 1)
+    x_at_stamp = truth["position"][stamp_k, 0]
+    base = dict(inputs, position_axis=np.tile([1.0, 0.0, 0.0], (N, 1)), position_axis_std=np.zeros(N),
+                position_radial=np.ones(N))
+    block = VelocityEstimator("velocity", use_position=True, position_free_axis=True, along_fix=True, along_bound=True)
+    on = (inputs["position_count"] > 0).astype(float)
+
+    def fixes(margin):  # x of every fix `margin` ahead of the truth at its stamp, the first one (which
+        pos = inputs["position"].copy()  # initialises the position) on it
+        pos[:, 0] = x_at_stamp + np.where(inputs["position_count"] > 1, margin, 0.0)
+        return pos
+
+    def bounded(margin):
+        return _run(block, p, dict(base, position=fixes(margin), position_axis_bound=1e-3 * on), t)
+
+    free = _run(VelocityEstimator("velocity", use_position=True, position_free_axis=True, along_fix=True), p,
+                dict(base, position=fixes(1.0)), t)
+    out, loose = bounded(0.02), bounded(3.0)
+    late = slice(N // 4, None)
+    lead_free = free["position"][late, 0] - truth["position"][late, 0]
+    assert lead_free.max() > 0.1
+    new = np.flatnonzero(np.diff(inputs["position_count"], prepend=0.0) > 0)
+    new = new[new > N // 4]
+    rot = np.asarray(jax.vmap(quat.rotation_matrix)(jnp.asarray(inputs["attitude"][new])))
+    lag = t[new] - inputs["position_stamp"][new]
+    x_back = out["position"][new, 0] - np.einsum("kj,kj->k", rot[:, 0], out["velocity"][new]) * lag
+    assert np.all(x_back - x_at_stamp[new] <= 0.02 + 0.003), (x_back - x_at_stamp[new]).max()
+    assert np.all(out["landmarks_accepted"] == 0)
+    np.testing.assert_allclose(out["position_std"][late, 0], free["position_std"][late, 0], rtol=0.02)
+    for key in ("position", "velocity", "position_std"):
+        np.testing.assert_array_equal(loose[key], free[key])
+    with pytest.raises(ValueError, match="along_bound needs"):
+        VelocityEstimator("velocity", use_position=True, position_free_axis=True, along_bound=True)

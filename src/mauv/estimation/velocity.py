@@ -67,6 +67,18 @@ Landmarks (``along_fix``): an along-axis fix whose innovation a·y exceeds
 :data:`LANDMARK_GATE_SIGMA` (4) σ of aᵀSa is rejected (the along part only; counted): a wrong map
 match lies a pipe end (≥ 1 m in the lab) away, a right one outside 4σ with probability 6·10⁻⁵.
 
+One-sided bounds (``along_bound``; input ``position_axis_bound`` > 0, its 1σ): the delivery says
+only that the position along a (which then points "ahead") is at most the fix's, a·p ≤ a·z —
+light still on the pipe's wall ahead of the camera says the end is still ahead
+(:mod:`mauv.perception.landmarks`, step 6). Where the delayed estimate a·(p − R(q̂)ν₁(t − stamp))
+is beyond it, the mean is moved back onto it with the along-only gain of a fix of that 1σ
+(K' = M P hᵀ/(h P hᵀ + σ²), M keeping p across a; ν, d and b follow through their correlations)
+and the covariance is left as it is: the estimate projection for an active inequality constraint
+(D. Simon, "Kalman filtering with state constraints: a survey of linear and nonlinear algorithms",
+IET Control Theory Appl. 4(8), 2010, §2.4), with P kept conservatively — a bound is not a landmark:
+it is neither counted as one nor lets the guidance confirm an arrival. Where the estimate
+satisfies the bound nothing changes.
+
 Accelerometer gate (``accel_gate_nis``, a χ²(3) threshold; None: off): a sample whose innovation
 NIS exceeds it is skipped — an impulse the model cannot know, a wall contact — at most
 ``accel_gate_max_rejects`` in a row, then every sample is taken until one passes again.
@@ -345,7 +357,9 @@ class VelocityEstimator(Block):
     ``position`` (3), ``position_count``, ``position_stamp``; with ``position_free_axis`` also
     ``position_axis`` (3, NED: the direction the fix does not measure, module docstring), and with
     ``along_fix`` ``position_axis_std`` (m: > 0 when this fix measures along the axis too, a
-    landmark) and ``position_radial`` (0/1: its radial part is measured); with ``local_pipe``
+    landmark) and ``position_radial`` (0/1: its radial part is measured), with ``along_bound`` also
+    ``position_axis_bound`` (m: > 0 when the fix's along part is a one-sided bound of that 1σ, the
+    axis pointing the way it bounds; module docstring); with ``local_pipe``
     ``pipe_radius`` (m, the map's wall radius where the estimate is, e.g. ``guidance.pipe_radius``):
     the blockage drag of ``pipe`` then uses it instead of ``pipe.radius`` (a non-finite or
     non-positive sample falls back to ``pipe.radius``). Static tuning:
@@ -358,6 +372,7 @@ class VelocityEstimator(Block):
     use_position: bool = True
     position_free_axis: bool = False
     along_fix: bool = False
+    along_bound: bool = False
     local_pipe: bool = False
     accel_gate_nis: float | None = None
     accel_gate_max_rejects: int = 25
@@ -383,6 +398,9 @@ class VelocityEstimator(Block):
         if self.along_fix and not (self.use_position and self.position_free_axis):
             raise ValueError(f"velocity estimator {self.name!r}: along_fix needs use_position and position_free_axis "
                              "(an along-axis fix is a free-axis fix that sometimes measures along its axis)")
+        if self.along_bound and not self.along_fix:
+            raise ValueError(f"velocity estimator {self.name!r}: along_bound needs along_fix "
+                             "(a one-sided bound is delivered in place of a landmark)")
 
     @property
     def inputs(self) -> tuple[str, ...]:  # type: ignore[override]
@@ -395,6 +413,8 @@ class VelocityEstimator(Block):
                 names += ("position_axis",)
                 if self.along_fix:
                     names += ("position_axis_std", "position_radial")
+                    if self.along_bound:
+                        names += ("position_axis_bound",)
         if self.local_pipe:
             names += ("pipe_radius",)
         return names
@@ -575,6 +595,15 @@ class VelocityEstimator(Block):
             use = new_fix & fix_ok & ok
             x = jnp.where(use, x + dx, x)
             cov = jnp.where(use, cov_u, cov)
+            if self.along_bound:
+                # one-sided bound a·p ≤ a·z (module docstring): the mean onto it, the covariance kept
+                bound_std = inputs["position_axis_bound"]
+                bounded = new_fix & fix_ok & free_axis & jnp.isfinite(bound_std) & (bound_std > 0.0)
+                h_a = axis @ h_pos
+                y_a = axis @ (fix - (x[_P] - rot @ x[_V] * lag))
+                s_a = h_a @ cov @ h_a + jnp.where(bounded, bound_std, 1.0) ** 2
+                keep_a = jnp.eye(12).at[_P, _P].set(jnp.outer(axis, axis))
+                x = jnp.where(bounded & (y_a < 0.0), x + keep_a @ (cov @ h_a) * (y_a / s_a), x)
             started = s.started | (new_fix & fix_ok)
             faults[3] = new_fix & ~fix_ok
 

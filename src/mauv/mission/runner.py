@@ -167,11 +167,13 @@ def _with_structured_light(system, params, network, p0):
     and the ESTIMATES (``nav.position``, ``nav.velocity``, ``nav.velocity_std``, ``ekf.attitude``)
     to match its landmarks to the map and turn it into a NED fix; the velocity estimator takes it
     as a fix free along the pipe (``position_free_axis``, the fix's ``map_axis``) that measures
-    along it only at landmarks (``along_fix``: ``along_std``, radial part only when ``reliable``),
-    starting from the launch point known to :data:`PERCEPTION_LAUNCH_STD_M`. Its model's blockage drag
-    follows the map's wall radius where the estimate is (``local_pipe``, ``guidance.pipe_radius``):
-    dead-reckoned into the 300 mm chamber with the 160 mm pipe's drag, the estimate braked about
-    twice as fast as the hull and stopped short of the target while the hull ran on."""
+    along it only at landmarks (``along_fix``: ``along_std``, radial part only when ``reliable``)
+    and is held behind the light still seen ahead (``along_bound``: the fix's one-sided bounds,
+    mauv.perception.landmarks step 6), starting from the launch point known to
+    :data:`PERCEPTION_LAUNCH_STD_M`. Its model's blockage drag follows the map's wall radius where
+    the estimate is (``local_pipe``, ``guidance.pipe_radius``): dead-reckoned into the 300 mm
+    chamber with the 160 mm pipe's drag, the estimate braked about twice as fast as the hull and
+    stopped short of the target while the hull ran on."""
     from mauv.core.pytree import replace
     from mauv.perception.rig import load_rig
     from mauv.perception.sensor import StructuredLightFix, structured_light_params
@@ -179,7 +181,7 @@ def _with_structured_light(system, params, network, p0):
 
     fix = StructuredLightFix("position")
     blocks = [fix if b.name == "position" else
-              dataclasses.replace(b, position_free_axis=True, along_fix=True, local_pipe=True,
+              dataclasses.replace(b, position_free_axis=True, along_fix=True, along_bound=True, local_pipe=True,
                                   accel_gate_nis=PERCEPTION_ACCEL_GATE_NIS) if b.name == "nav" else b
               for b in system.blocks]
     connections = {k: v for k, v in system.connections.items() if not k.startswith("position.")}
@@ -189,7 +191,8 @@ def _with_structured_light(system, params, network, p0):
                         "position.estimate_velocity_std": "nav.velocity_std",
                         "position.estimate_attitude_std": "ekf.attitude_std",
                         "nav.position_axis": "position.map_axis", "nav.position_axis_std": "position.along_std",
-                        "nav.position_radial": "position.reliable", "nav.pipe_radius": "guidance.pipe_radius"})
+                        "nav.position_radial": "position.reliable", "nav.position_axis_bound": "position.along_bound",
+                        "nav.pipe_radius": "guidance.pipe_radius"})
     params = {**params, "position": structured_light_params(load_rig(PERCEPTION_RIG), network.geometry,
                                                             start_position=p0),
               "nav": replace(params["nav"], position_std0=np.asarray(PERCEPTION_LAUNCH_STD_M))}

@@ -73,6 +73,17 @@ The measurement (one frame)
    solver's Gauss–Newton covariance; the travel through the estimator's velocity 1σ
    (σ_Δ = σ_v Δt) when the previous frame's constraints were used. σ_σ² = w²/12 + σ_λ² + σ_Δ².
    Then s_cam = s_end + sgn σ̂ and the body origin s_body = s_cam − sgn (t_bc·axis_b).
+6. *One-sided bound: the end is still ahead.* A frame whose light is all on the wall, or whose
+   bracket is too wide for a landmark, still says σ ≤ hi: the camera has not reached the point
+   where its first seen generator would leave the map. When the ESTIMATED camera is past that point
+   by more than :data:`CUT_SIGMA` σ_hi + :data:`CUT_TOL_M` (:func:`bound_violated`; σ_hi the
+   level's 1σ, and the travel's when hi came from the previous frame), the frame delivers the
+   bound s_body(hi), whose direction "ahead" is sgn e₁. It is one-sided: the estimator moves its
+   mean back onto it and leaves its covariance as it is (:mod:`mauv.estimation.velocity`,
+   "One-sided bounds") — a bound is not a landmark, it neither counts as one nor makes the
+   estimate surer. (In the lab's perception mission an estimate running 0.02–0.04 m/s ahead of a
+   creeping hull went past the home end's opening; from 0.3 m past it no frame matched the map,
+   so the end the hull then reached gave no landmark.)
 
 Why the levels come from the fitted cylinder, not from each triangulated point: a triangulated
 point's axial coordinate carries 1.2 mm (RMS) of noise at σ = 0.5 px (the camera ray and the far
@@ -267,7 +278,9 @@ def departure(geometry, origin, e1, s_end, sgn, radial, tau):
 class Bracket:
     """The camera's forward position σ past the map end (steps 4–5): ``lo``, ``hi`` (m), ``value``
     σ̂ (m), ``sigma`` (m), ``ok`` (a landmark measured), ``candidate`` (some light lost now, or in
-    the previous frame), ``reason`` (bits)."""
+    the previous frame), ``reason`` (bits), ``hi_sigma`` (m: the 1σ of ``hi`` alone, the level's of
+    the generator that sets it and the travel's when it came from the previous frame — the
+    one-sided bound of step 6)."""
 
     lo: Array
     hi: Array
@@ -276,6 +289,16 @@ class Bracket:
     ok: Array
     candidate: Array
     reason: Array
+    hi_sigma: Array
+
+
+def bound_violated(br: Bracket, forward_est):
+    """Step 6: the estimated camera's forward position past the map end, ``forward_est`` (m), lies
+    beyond the bracket's upper bound ``hi`` by more than CUT_SIGMA σ_hi + CUT_TOL_M (and ``hi`` is
+    finite: some generator is seen). Returns (bool, the bound's 1σ (m))."""
+    margin = CUT_SIGMA * br.hi_sigma + CUT_TOL_M
+    violated = (br.hi < 0.5 * _BIG) & jnp.isfinite(forward_est) & (forward_est > br.hi + margin)
+    return violated, jnp.maximum(br.hi_sigma, CUT_TOL_M)
 
 
 def bracket(theta, theta_std, visible, seen, prev_visible, prev_seen, prev_ok, shift, shift_std) -> Bracket:
@@ -299,6 +322,7 @@ def bracket(theta, theta_std, visible, seen, prev_visible, prev_seen, prev_ok, s
     via_prev_lo = lo_now.reshape(-1)[i_lo] < lo
     s_lvl = jnp.maximum(std[i_hi], std[i_lo])
     s_d = jnp.where(via_prev_hi | via_prev_lo, shift_std, 0.0)
+    hi_sigma = jnp.sqrt(std[i_hi] ** 2 + jnp.where(via_prev_hi, shift_std, 0.0) ** 2)
     candidate = jnp.any(lost) | jnp.any(p_lost)
     tol = CUT_SIGMA * jnp.sqrt(2.0 * s_lvl**2 + s_d**2) + CUT_TOL_M
     finite = (hi < 0.5 * _BIG) & (lo > -0.5 * _BIG)
@@ -309,4 +333,4 @@ def bracket(theta, theta_std, visible, seen, prev_visible, prev_seen, prev_ok, s
     reason = (jnp.where(candidate, 0, NO_CUT) | jnp.where(candidate & ~clean, NOT_A_CUT, 0)
               | jnp.where(candidate & clean & ~(finite & (width <= MAX_BRACKET_M)), TOO_WIDE, 0)).astype(jnp.int32)
     return Bracket(lo=lo, hi=hi, value=jnp.where(ok, 0.5 * (lo + hi), 0.0), sigma=jnp.where(ok, sigma, 0.0),
-                   ok=ok, candidate=candidate, reason=jnp.where(ok, 0, reason))
+                   ok=ok, candidate=candidate, reason=jnp.where(ok, 0, reason), hi_sigma=hi_sigma)

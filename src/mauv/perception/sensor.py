@@ -96,10 +96,13 @@ One camera frame (every 1/rate_hz s)
    ``along_valid`` and ``along_std``; then the fix's along component is the landmark's
    ``o + s_body e₁`` (body origin). A frame with an along fix but no reliable radial pose gives a
    fix whose radial part is the estimate's own (``reliable`` 0: the estimator must not fuse it).
+   Where no landmark is measured but the ESTIMATED camera is past the point where the light that
+   is still on the wall would leave the map, the fix's along component is that point instead — a
+   one-sided bound (``along_bound`` its 1σ, ``map_axis`` pointing ahead; landmarks, step 6).
 6. *Latency.* The fix of frame k (stamped with its frame time t_k) is delivered at frame
    k + ``latency_steps`` (default one frame), exactly as the position sensor delivers (a queue in
    the state); the estimator compensates the delay with its ``stamp``. ``count`` advances when the
-   delivered frame has a radial or an along fix; ``reliable``, ``reason``, ``along_valid``,
+   delivered frame has a radial or an along fix (a landmark or a bound); ``reliable``, ``reason``, ``along_valid``,
    ``along_std``, ``along_reason`` describe the frame that reached the output at this update;
    ``position``, ``stamp``, ``map_axis`` hold the last delivered fix, ``offset_measured`` the last
    radial one.
@@ -505,7 +508,9 @@ def measure(params: StructuredLightParams, p_true, q_true, p_est, q_est, axis0, 
     ``reason`` (int32), ``points`` (ridge points used), ``along_valid`` (bool: along-pipe fix from
     a landmark), ``along_std`` (m), ``along_reason`` (int32,
     :func:`mauv.perception.landmarks.describe_reason`), ``along_s`` (m, the body origin's arc
-    length on the map straight of a landmark fix), ``primitive`` (the matched
+    length on the map straight of a landmark fix), ``along_bound`` (m: the 1σ of a one-sided
+    bound, > 0 when the along part of ``fix`` is one — :mod:`mauv.perception.landmarks`, step 6 —
+    and ``map_axis`` then points ahead), ``primitive`` (the matched
     straight's index), ``memory`` (the updated :class:`LandmarkMemory`, as if the frame is not
     dropped). Values of invalid outputs are finite (zeros).
     """
@@ -619,6 +624,12 @@ def measure(params: StructuredLightParams, p_true, q_true, p_est, q_est, axis0, 
     shift_std = jnp.linalg.norm(v_std) * dt_mem
     usable = have_pose & straight_est & aligned & finite_in & (reason_w == 0)
     lost = jnp.any(visible & ~seen) | (prev_ok & jnp.any(memory.visible & ~memory.seen))
+    # the estimated camera's forward position past the end ahead (step 6's bound needs the
+    # thresholds also where no light is lost, once the estimate puts a ring inside the window)
+    axis_b = R_bc @ axis_p
+    s_est = (p_ref - o) @ e1
+    forward_est = sgn * (s_est - s_end) + t_bc @ axis_b
+    reach = forward_est + jnp.max(jnp.where(visible, level, 0.0)) > -lm.WINDOW_BEFORE_M
     rad_ned = lm.radial_ned(radial, axis_p, R_wc, e1, sgn)
 
     # the joint BEHIND the estimate too, where the same cylinder continues behind the straight's
@@ -640,16 +651,22 @@ def measure(params: StructuredLightParams, p_true, q_true, p_est, q_est, axis0, 
         std = lm.level_sigma(params.apex_c, params.axis_c, params.half_angle, axis_p, centre_p, r_map, cov_p, n)
         return departure_at(s_end), theta_behind, std
 
-    theta, theta_behind, theta_std = jax.lax.cond(usable & lost, thresholds, lambda _: (zeros, zeros, zeros), None)
+    theta, theta_behind, theta_std = jax.lax.cond(usable & (lost | reach), thresholds,
+                                                  lambda _: (zeros, zeros, zeros), None)
     br = lm.bracket(theta, theta_std, visible, seen, memory.visible, memory.seen, prev_ok, shift, shift_std)
+    # step 6: light still on the wall ahead of an estimate that is past it — the end is still ahead
+    violated, bound_std = lm.bound_violated(br, forward_est)
+    s_bound = s_end + sgn * br.hi - sgn * (t_bc @ axis_b)
+    bound = (violated & usable & ((br.reason & lm.NOT_A_CUT) == 0) & jnp.isfinite(s_bound)
+             & (jnp.abs(s_bound - s_est) <= lm.MAX_OFFSET_M))
     br_behind = lm.bracket(theta_behind, theta_std, visible, seen, memory.visible, memory.seen, prev_ok, shift,
                            shift_std)
     use_behind = collinear & ~br.ok & br_behind.ok
     br = jax.tree.map(lambda ahead, behind: jnp.where(use_behind, behind, ahead), br, br_behind)
-    axis_b = R_bc @ axis_p
     s_body = jnp.where(use_behind, s_start, s_end) + sgn * br.value - sgn * (t_bc @ axis_b)
-    near = jnp.abs(s_body - (p_ref - o) @ e1) <= lm.MAX_OFFSET_M
+    near = jnp.abs(s_body - s_est) <= lm.MAX_OFFSET_M
     along = br.ok & usable & jnp.isfinite(s_body) & near
+    bound = bound & ~along
     along_reason = (jnp.where(usable, br.reason, 0) | jnp.where(have_pose, 0, lm.NO_POSE)
                     | jnp.where(br.ok & usable & ~near, lm.FAR_FROM_ESTIMATE, 0)
                     | jnp.where(aligned | ~have_pose, 0, lm.AXIS_MISMATCH) | jnp.where(straight_est, 0, lm.NO_MAP)
@@ -657,9 +674,10 @@ def measure(params: StructuredLightParams, p_true, q_true, p_est, q_est, axis0, 
     along_reason = jnp.where(along, 0, jnp.where(along_reason == 0, lm.NO_CUT, along_reason))
 
     radial_part = jnp.where(reliable, off, (p_ref - o) - ((p_ref - o) @ e1) * e1)
-    along_part = jnp.where(along, s_body, (p_ref - o) @ e1)
+    along_part = jnp.where(along, s_body, jnp.where(bound, s_bound, s_est))
     fix = o + along_part * e1 + radial_part
     along_std = jnp.where(along, br.sigma, 0.0)
+    e1 = jnp.where(bound, sgn * e1, e1)  # a bound's map axis points "ahead": the side it bounds
     axis_out = pose.axis
     n_points = pose.n_points
     primitive = i_est
@@ -669,6 +687,7 @@ def measure(params: StructuredLightParams, p_true, q_true, p_est, q_est, axis0, 
     reason = jnp.where(use_bend, 0, reason).astype(jnp.int32)
     reliable = use_bend | reliable
     along = jnp.where(use_bend, along_bend, along)
+    bound = bound & ~use_bend
     along_reason = jnp.where(use_bend, jnp.where(along_bend, 0, lm.TOO_WIDE), along_reason).astype(jnp.int32)
     fix = jnp.where(use_bend, bf["fix"], fix)
     e1 = jnp.where(use_bend, bf["tangent"], e1)
@@ -679,7 +698,7 @@ def measure(params: StructuredLightParams, p_true, q_true, p_est, q_est, axis0, 
     n_points = jnp.where(use_bend, bend.n_points, n_points)
     primitive = jnp.where(use_bend, i_here, primitive)
 
-    any_fix = reliable | along
+    any_fix = reliable | along | bound
     new_memory = LandmarkMemory(
         pose_axis=axis_p, pose_centre=centre_p, pose_cov=jnp.where(have_pose, cov_p, 0.0),
         pose_t=jnp.where(pose_now, t, memory.pose_t), pose_valid=pose_now | memory.pose_valid,
@@ -698,6 +717,7 @@ def measure(params: StructuredLightParams, p_true, q_true, p_est, q_est, axis0, 
         "along_std": along_std,
         "along_reason": along_reason,
         "along_s": jnp.where(along, s_body, 0.0),
+        "along_bound": jnp.where(bound, bound_std, 0.0),
         "primitive": primitive,
         "in_bend": in_bend,
         "bend_reason": jnp.where(in_bend, reason_bend, 0),
@@ -724,6 +744,7 @@ class StructuredLightState:
     queue_along: Array
     queue_along_std: Array
     queue_along_reason: Array
+    queue_bound: Array
     position: Array
     offset: Array
     map_axis: Array
@@ -734,6 +755,7 @@ class StructuredLightState:
     along_valid: Array
     along_std: Array
     along_reason: Array
+    along_bound: Array
     axis: Array
     last_reliable: Array
     memory: LandmarkMemory
@@ -751,8 +773,11 @@ class StructuredLightFix(SensorBlock):
     (bit mask as a float, :func:`describe_reason`), ``offset_measured`` (3, NED, m), ``map_axis``
     (3, NED unit axis e₁ of the map pipe of the delivered fix), ``along_valid`` (0/1: it measures
     the position along e₁ too, from a landmark), ``along_std`` (m, its 1σ; 0 when not),
-    ``along_reason`` (:func:`mauv.perception.landmarks.describe_reason`), ``points`` (ridge points
-    used). ``count`` advances for every delivered fix, radial or along or both.
+    ``along_reason`` (:func:`mauv.perception.landmarks.describe_reason`), ``along_bound`` (m: > 0
+    when the delivered fix's along part is a one-sided bound of that 1σ, not a landmark — the
+    estimate was ahead of the light; ``map_axis`` then points ahead, the side it bounds;
+    :mod:`mauv.perception.landmarks`, step 6), ``points`` (ridge points used). ``count`` advances
+    for every delivered fix, radial or along (landmark or bound) or both.
     ``latency_steps`` (static): delivery delay in frames (default 1).
     """
 
@@ -780,11 +805,11 @@ class StructuredLightFix(SensorBlock):
             key=key, queue_fix=jnp.zeros((n, 3)), queue_offset=jnp.zeros((n, 3)), queue_stamp=jnp.zeros(n),
             queue_reason=jnp.full(n, NO_FRAME, dtype=jnp.int32), queue_points=jnp.zeros(n), queue_axis=jnp.zeros((n, 3)),
             queue_along=jnp.zeros(n, bool), queue_along_std=jnp.zeros(n),
-            queue_along_reason=jnp.full(n, lm.NO_CUT, dtype=jnp.int32),
+            queue_along_reason=jnp.full(n, lm.NO_CUT, dtype=jnp.int32), queue_bound=jnp.zeros(n),
             position=jnp.zeros(3), offset=jnp.zeros(3), map_axis=jnp.zeros(3),
             stamp=jnp.zeros(()), count=jnp.zeros(()), reliable=jnp.zeros(()), reason=jnp.zeros((), jnp.int32),
             along_valid=jnp.zeros(()), along_std=jnp.zeros(()), along_reason=jnp.zeros((), jnp.int32),
-            axis=self._nominal_axis(params), last_reliable=jnp.asarray(False), memory=fresh_memory(params),
+            along_bound=jnp.zeros(()), axis=self._nominal_axis(params), last_reliable=jnp.asarray(False), memory=fresh_memory(params),
         )
 
     def step(self, params: StructuredLightParams, state: StructuredLightState, inputs, t):
@@ -798,6 +823,7 @@ class StructuredLightFix(SensorBlock):
         along = m["along_valid"] & ~dropped
         along_reason = jnp.where(dropped, m["along_reason"] | lm.NO_CUT, m["along_reason"]).astype(jnp.int32)
         along_reason = jnp.where(along, 0, along_reason)
+        bound = jnp.where(dropped, 0.0, m["along_bound"])
         # a lost frame leaves no trace: the landmark memory keeps what it knew (its pose ages)
         memory = jax.tree.map(lambda new, old: jnp.where(dropped, old, new), m["memory"], state.memory)
 
@@ -813,11 +839,12 @@ class StructuredLightFix(SensorBlock):
         ql = push(state.queue_along, along)
         qls = push(state.queue_along_std, m["along_std"])
         qlr = push(state.queue_along_reason, along_reason)
+        qb = push(state.queue_bound, bound)
         radial_ok = qr[0] == 0
-        deliver = radial_ok | ql[0]
+        deliver = radial_ok | ql[0] | (qb[0] > 0)
         new = StructuredLightState(
             key=key, queue_fix=qf, queue_offset=qo, queue_stamp=qs, queue_reason=qr, queue_points=qn, queue_axis=qa,
-            queue_along=ql, queue_along_std=qls, queue_along_reason=qlr,
+            queue_along=ql, queue_along_std=qls, queue_along_reason=qlr, queue_bound=qb,
             position=jnp.where(deliver, qf[0], state.position),
             offset=jnp.where(radial_ok, qo[0], state.offset),
             map_axis=jnp.where(deliver, qa[0], state.map_axis),
@@ -825,13 +852,13 @@ class StructuredLightFix(SensorBlock):
             count=state.count + jnp.where(deliver, 1.0, 0.0),
             reliable=jnp.where(radial_ok, 1.0, 0.0), reason=qr[0],
             along_valid=jnp.where(ql[0], 1.0, 0.0), along_std=jnp.where(ql[0], qls[0], 0.0), along_reason=qlr[0],
-            axis=jnp.where(m["reliable"], m["axis"], state.axis), last_reliable=m["reliable"], memory=memory,
+            along_bound=qb[0], axis=jnp.where(m["reliable"], m["axis"], state.axis), last_reliable=m["reliable"], memory=memory,
         )
         outputs = {
             "position": new.position, "attitude": jnp.zeros(4), "count": new.count, "stamp": new.stamp,
             "reliable": new.reliable, "reason": new.reason.astype(float), "offset_measured": new.offset,
             "map_axis": new.map_axis, "along_valid": new.along_valid, "along_std": new.along_std,
-            "along_reason": new.along_reason.astype(float),
+            "along_reason": new.along_reason.astype(float), "along_bound": new.along_bound,
             "points": qn[0],
         }
         return new, outputs
