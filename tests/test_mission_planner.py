@@ -320,6 +320,22 @@ def test_reference_bad_values(lab, lab_route):
         build_reference(lab, lab_route, pad_to=10)
 
 
+def test_a_larger_inset_at_one_open_end_moves_that_stop_alone(lab, lab_route):
+    """``end_insets`` puts the target stop 0.29 m inside the chamber's open end, the base ends stay at
+    L/2 + margin; an inset smaller than that, or one at a node that is not an open end, is refused by
+    name."""
+    ref = build_reference(lab, lab_route, end_insets={"target": 0.29}, pad_to=None)
+    n, i_target = int(ref.n), int(ref.target_index)
+    assert np.linalg.norm(ref.position[i_target] - lab.node_position("target")) == pytest.approx(0.29)
+    assert np.linalg.norm(ref.position[i_target + 1] - lab.node_position("target")) == pytest.approx(0.29)
+    for i in (0, n - 1):
+        assert np.linalg.norm(ref.position[i] - lab.node_position("base")) == pytest.approx(R1_L / 2 + 0.01)
+    with pytest.raises(ValueError, match=r"end_insets\['target'\] = 0.05: must be .* ≥ the end inset"):
+        build_reference(lab, lab_route, end_insets={"target": 0.05})
+    with pytest.raises(ValueError, match=r"end_insets\['tee'\]: not an open end"):
+        build_reference(lab, lab_route, end_insets={"tee": 0.3})
+
+
 def test_start_pose(lab_ref):
     from mauv.core import quaternion as quat
 

@@ -258,6 +258,20 @@ def test_perception_localisation_swaps_in_the_structured_light_fix():
     assert "nav.pipe_radius" not in in_pipe.system.connections
     # and it is held behind the light the camera still sees ahead (one-sided bounds)
     assert nav.along_bound and c["nav.position_axis_bound"] == "position.along_bound"
+    # the target stop leaves the camera's light on the wall (sight_inset); the in-pipe one is the
+    # default inset, the whole hull inside the pipe
+    from mauv.mission.runner import PERCEPTION_RIG, PERCEPTION_TARGET_SIGHT_M
+    from mauv.perception.rig import load_rig
+    from mauv.perception.sensor import sight_inset
+
+    def target_inset(mission):
+        ref = mission.reference
+        return float(np.linalg.norm(np.asarray(ref.position)[int(ref.target_index)]
+                                    - mission.world.node_position(mission.target)))
+
+    expected = sight_inset(load_rig(PERCEPTION_RIG), m.world, m.target, PERCEPTION_TARGET_SIGHT_M)
+    assert target_inset(m) == pytest.approx(expected) and expected > target_inset(in_pipe) + 0.05
+    assert target_inset(in_pipe) == pytest.approx(0.5 * in_pipe.route.hull_length + in_pipe.route.margin)
     with pytest.raises(ValueError, match="allowed in-pipe, suite, perception"):
         prepare_mission("straight", "r1", localisation="sonar")
 

@@ -399,3 +399,37 @@ def test_dropout_rate_and_held_outputs(straight):
     prev = np.maximum.accumulate(np.where(new, np.arange(n), -1))
     np.testing.assert_array_equal(pos[held], pos[prev[held]])
 
+
+
+def test_sight_inset_is_the_far_rings_reach_less_the_end_domes_light():
+    """Against the closed form for the shipped rig (cones along body x, apexes on the axis, at
+    body x = 0.030 and 0.045 m, half-angles 50° and 35°): a centred hull's far ring lights the wall
+    x = 0.045 + r/tan 35° ahead of its body origin, and the world's end dome keeps that light on
+    the wall (within τ) until √(2rτ + τ²) past the node; the lab's base (r = 80 mm) and its
+    chamber's target end (150 mm), plus the clearance asked for (either sign). And against the
+    image synthesis (the true world's wall, not the map's bisection): a centred, aligned hull 1 mm
+    inside that point at the base still lights every generator, 1 mm past it some are lost. A node
+    that is not an open end is refused by name."""
+    from mauv.mission.runner import PERCEPTION_RIG
+    from mauv.perception.landmarks import DEFAULT_CONSISTENCY_M as tau
+    from mauv.perception.rig import load_rig
+
+    rig = load_rig(PERCEPTION_RIG)
+    lab = load_world("lab")
+    assert np.allclose(rig.apex_b[:, 1:], 0.0) and np.allclose(rig.axis_b, [1.0, 0.0, 0.0])
+    for node, r in (("base", 0.08), ("target", 0.15)):
+        for clearance in (0.02, -0.01):
+            expected = 0.045 + r / math.tan(math.radians(35.0)) - math.sqrt(2 * r * tau + tau**2) + clearance
+            assert sensor.sight_inset(rig, lab, node, clearance) == pytest.approx(expected, abs=2e-5), node
+    # the synthesis (the true world's wall within τ, not the map's bisection) agrees
+    params = sensor.structured_light_params(rig, lab.geometry, sigma_px=0.0)
+    q = jnp.asarray(quat.from_euler(0.0, 0.0, math.pi))  # nose towards the base (−n)
+
+    def lit(inset):
+        p = jnp.asarray(lab.node_position("base") + np.array([inset, 0.0, 0.0]))
+        return int(np.sum(np.asarray(sensor.synthesise_rings(params, p, q, jax.random.key(0))[2])))
+
+    edge = sensor.sight_inset(rig, lab, "base", 0.0)
+    assert lit(edge + 1e-3) == lit(0.3) > lit(edge - 1e-3)
+    with pytest.raises(ValueError, match="'tee' is not an open end"):
+        sensor.sight_inset(rig, lab, "tee", 0.02)

@@ -438,7 +438,8 @@ def speed_profile(s: np.ndarray, cap: np.ndarray, accel: float) -> np.ndarray:
 
 def build_reference(network, route, *, cruise_speed: float = 0.3, bend_speed: float = 0.2, accel: float = 0.1,
                     lateral_accel: float = 0.05, return_speed: float | None = None, junction_stop: bool = True,
-                    spacing: float = 0.01, end_inset: float | None = None, pad_to: int | None = None,
+                    spacing: float = 0.01, end_inset: float | None = None, end_insets: dict | None = None,
+                    pad_to: int | None = None,
                     turn_at_target: bool = False, hull_spheres=None, bend_crab_deg: float = 0.0,
                     bend_chords: int = 0, chord_lookahead: float = 0.4) -> Reference:
     """Dense out-and-back reference of ``route`` on ``network`` (module docstring).
@@ -446,7 +447,9 @@ def build_reference(network, route, *, cruise_speed: float = 0.3, bend_speed: fl
     Speeds in m/s, ``accel`` and ``lateral_accel`` in m/s², ``spacing`` in m (≤ 1 cm by default).
     ``end_inset`` (m): the reference starts and ends this far inside the pipe at open ends (the
     launch point and an open-end target), default L/2 + margin of the route's hull: the whole hull
-    stays inside the pipe (the world closes open ends with domes). The vehicle is launched at
+    stays inside the pipe (the world closes open ends with domes); ``end_insets`` ({open-end node:
+    m}, each ≥ that default): a larger inset at those ends (e.g. where a camera must still see the
+    wall, :func:`mauv.perception.sensor.sight_inset`). The vehicle is launched at
     ``position[0]`` heading along ``tangent[0]``. ``pad_to``: total rows K (≥ the route's samples;
     None: no padding). ``turn_at_target``: the vehicle turns 180° in place at the target and
     returns nose first (only where the target's pipe is wide enough, see
@@ -473,8 +476,15 @@ def build_reference(network, route, *, cruise_speed: float = 0.3, bend_speed: fl
     if not (np.isfinite(end_inset) and end_inset >= 0):
         raise ValueError(f"build_reference: end_inset = {end_inset}: must be a finite number ≥ 0")
 
+    for node, value in (end_insets or {}).items():
+        if node not in network.graph.nodes or network.graph.degree(node) != 1:
+            raise ValueError(f"build_reference: end_insets[{node!r}]: not an open end of world {network.name!r}")
+        if not (np.isfinite(value) and value >= end_inset):
+            raise ValueError(f"build_reference: end_insets[{node!r}] = {value}: must be a finite number ≥ the "
+                             f"end inset {end_inset:.4f} m (the whole hull inside the pipe)")
+
     def inset(node):
-        return end_inset if network.graph.degree(node) == 1 else 0.0
+        return (end_insets or {}).get(node, end_inset) if network.graph.degree(node) == 1 else 0.0
 
     legs = []
     for segments, nodes in zip(route.segments, (route.nodes_out, route.nodes_back)):

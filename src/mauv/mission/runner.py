@@ -80,6 +80,19 @@ PERCEPTION_DISTURBANCE_STD = (0.03, 0.3, 0.3)
 #: either way, but no run ends more than 7 cm from home).
 PERCEPTION_GUIDANCE: dict = {"approach_drift": 0.1, "crawl_floor": True}
 PERCEPTION_RIG = "r1_pipe"
+#: Travel (m) a perception mission's target stop leaves before the first of the rig's light would
+#: leave the target's pipe (:func:`mauv.perception.sensor.sight_inset`), where the target is an open
+#: end: at the lab's chamber end the default inset (the hull inside the pipe, 0.115 m) put every
+#: ring past the end — no fix at all while the vehicle stopped and turned (seed 1: the estimate
+#: drifted 0.17 m sideways in 25 s and left the chamber). The camera's far ring then leaves the
+#: chamber 2 cm past the stop.
+PERCEPTION_TARGET_SIGHT_M = 0.02
+#: Travel (m) between the home end's landmark and a perception mission's final stop: the stop is
+#: inset from the launch end to where the far ring's light has left the pipe this much before it
+#: (``sight_inset`` with a negative clearance). At the default inset the landmark came 5.3 cm before
+#: the stop, and those 5 cm at crawl speed were dead-reckoned on a surge estimate 50–100 % off
+#: (home missed by 5–7 cm, docs/perception.md). The launch point moves with it (the same node).
+PERCEPTION_HOME_LANDMARK_LEAD_M = 0.01
 LOCALISATION = ("in-pipe", "suite", "perception")
 LOG_RATE_HZ = 50.0
 #: Guidance gains of a mission (keys of :func:`mauv.control.guidance.guidance_params`): the tangent
@@ -294,8 +307,19 @@ def prepare_mission(
     length, diameter = hull_envelope(spec)
     route = plan_route(network, start, target, hull_diameter=diameter, hull_length=length, margin=margin_m)
     turn = can_turn_in_place(network, target, turning_reach(spec), margin_m)
+    insets = {}
+    if localisation == "perception":
+        from mauv.perception.rig import load_rig
+        from mauv.perception.sensor import sight_inset
+
+        rig, hull_in = load_rig(PERCEPTION_RIG), 0.5 * route.hull_length + route.margin
+        # the home stop just past the end's landmark (PERCEPTION_HOME_LANDMARK_LEAD_M), the target stop
+        # where the camera still sees the wall (PERCEPTION_TARGET_SIGHT_M)
+        insets[start] = max(hull_in, sight_inset(rig, network, start, -PERCEPTION_HOME_LANDMARK_LEAD_M))
+        if network.graph.degree(target) == 1:
+            insets[target] = max(hull_in, sight_inset(rig, network, target, PERCEPTION_TARGET_SIGHT_M))
     reference = build_reference(network, route, cruise_speed=cruise_speed, turn_at_target=turn,
-                                hull_spheres=vehicle_spheres(spec),
+                                hull_spheres=vehicle_spheres(spec), end_insets=insets,
                                 **{**REFERENCE_TUNING, **(reference_options or {})})
     sensors = load_suite(suite)
     if imu_calibrated:

@@ -237,6 +237,42 @@ def _ring_visibility(cam, apex_c, axis_c, beta, radius, n=720):
     return np.array(out)
 
 
+def sight_inset(rig, network, node: str, clearance: float, n: int = 72) -> float:
+    """How far (m) inside open end ``node`` of ``network`` the body origin of a hull centred and
+    aligned on the end's pipe axis must stop for every generator of every ring of ``rig`` (a
+    :class:`mauv.perception.rig.Rig`) to still light the pipe's wall, with ``clearance`` (m) of
+    travel to spare (negative: the far ring's light has left the pipe that much before the stop —
+    the end's landmark comes just before it): the rings' farthest reach ahead of the body origin at
+    the pipe's radius (:func:`mauv.perception.synthetic.ring_on_cylinder`, every cone of the rig),
+    less how far past the node the MAP still keeps the first generator's light
+    (:func:`mauv.perception.landmarks.departure`: the end dome's √(2rτ + τ²)), plus ``clearance``.
+    A stop nearer the end leaves the camera nothing to see — in the lab's 300 mm chamber the rings
+    reach 0.26 m ahead of the body origin, past the mission's 0.115 m target inset, and its stop
+    was dead-reckoned (docs/perception.md)."""
+    graph = network.graph
+    if node not in graph.nodes or graph.degree(node) != 1:
+        raise ValueError(f"sight_inset: {node!r} is not an open end of world {network.name!r}")
+    if not np.isfinite(clearance):
+        raise ValueError(f"sight_inset: clearance = {clearance}: must be a finite number (m)")
+    (other,) = graph.neighbors(node)
+    index, forward = network.route_primitives([other, node])[-1]
+    prim = network.primitives[index]
+    radius = prim.r1 if forward else prim.r0
+    reach = 0.0
+    for k in range(len(rig.half_angle)):
+        pts, ok = synthetic.ring_on_cylinder(np.asarray(rig.apex_b[k], float), np.asarray(rig.axis_b[k], float),
+                                             float(rig.half_angle[k]), np.zeros(3), np.array([1.0, 0.0, 0.0]),
+                                             radius, n)
+        if np.any(np.asarray(ok)):
+            reach = max(reach, float(np.max(np.asarray(pts)[np.asarray(ok), 0])))
+    phi = np.linspace(0.0, 2.0 * np.pi, n, endpoint=False)
+    radial = radius * (np.cos(phi)[:, None] * prim.e2 + np.sin(phi)[:, None] * prim.e3)
+    f_star = lm.departure(network.geometry, jnp.asarray(prim.origin), jnp.asarray(prim.e1),
+                          prim.length if forward else 0.0, 1.0 if forward else -1.0, jnp.asarray(radial),
+                          lm.DEFAULT_CONSISTENCY_M)
+    return reach - float(jnp.min(f_star)) + clearance
+
+
 def structured_light_params(
     rig: pose_study.Rig | None = None,
     geometry: geo.WorldGeometry | None = None,
