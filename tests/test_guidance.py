@@ -705,6 +705,14 @@ def test_the_final_approach_creeps_over_the_dead_reckoning_budget():
     assert seen[3][0] == pytest.approx(0.03)                                      # 0.2 m to go, budget 0.24
     assert seen[4][0] == pytest.approx(0.2) and seen[5][0] == pytest.approx(0.2)  # after the landmark
     assert all(v == pytest.approx(0.2) for v, _ in speeds(0.0)[:4])
+    # 0.5 mm before the end, unconfirmed (σ 1 m, budget 0.3 m): the creep speed, not the reference's
+    # deceleration to the stop (0.01 m/s there) — the distance is the estimate's (one held
+    # by a bound waits just before the end)
+    params = _params(ref, creep_speed=0.03, approach_drift=0.3)
+    state = BUDGETED.init(params, None)
+    for x in (0.6, 0.9995):
+        state, out = step(params, state, jnp.array([x, 0.0, 0.0]), 0.0)
+    assert float(out["surge_setpoint"]) == pytest.approx(0.03)
     # the arrival: σ 1 m throughout; with the last landmark 0.2 m back (budget 0.06 m > arrival_std
     # 0.02 m) the vehicle creeps on past the end, with one 5 cm back (0.015 m) it is done there
     params = _params(ref, creep_speed=0.03, approach_drift=0.3, arrival_std=0.02)

@@ -77,7 +77,9 @@ Law, per update (period h = 1/rate_hz):
    **Dead-reckoning budget** (a block built with ``drift_budget``; input ``landmarks``, the
    estimator's count of accepted along-pipe landmarks): the progress s_fix where that count last
    changed is kept, and over the last B = ``approach_drift`` · (s − s_fix) before the final stop
-   the speed is capped at ``creep_speed`` — the estimate may be that far behind the truth, and a
+   the speed is capped at ``creep_speed`` (and, until the arrival is confirmed, held at it: the
+   hold law's slow-down would trust the estimate's distance to the stop) — the estimate may be
+   that far behind the truth, and a
    vehicle that reaches the end's landmark at cruise speed crosses it in a few frames (the lab
    perception mission: one landmark accepted at 0.27 m/s, σ 3 cm after it, above
    ``arrival_std``, and no light left on the pipe for another) instead of the ≈ 60 of a creep.
@@ -494,7 +496,9 @@ def guidance_step(params: GuidanceParams, state: GuidanceState, position, attitu
     v = jnp.where(d_stop > 0, jnp.maximum(v, jnp.minimum(params.creep_speed, hold)),
                   jnp.maximum(hold, -params.creep_speed))
     wary = final & (d_stop > 0) & (d_stop < budget)
-    v = jnp.where(wary, jnp.minimum(v, params.creep_speed), v)
+    # unconfirmed, the stop's distance is the estimate's: creep on at the creep speed rather than
+    # slow down by the hold law (a bounded estimate waits just before the end's landmark)
+    v = jnp.where(wary, jnp.where(confirmed, jnp.minimum(v, params.creep_speed), params.creep_speed), v)
     v = jnp.where(searching, params.creep_speed, v)
     v = jnp.where(turning | done | ~valid, 0.0, v)
     surge = sign * v
