@@ -84,14 +84,15 @@ PERCEPTION_RIG = "r1_pipe"
 #: leave the target's pipe (:func:`mauv.perception.sensor.sight_inset`), where the target is an open
 #: end: at the lab's chamber end the default inset (the hull inside the pipe, 0.115 m) put every
 #: ring past the end — no fix at all while the vehicle stopped and turned (seed 1: the estimate
-#: drifted 0.17 m sideways in 25 s and left the chamber). The camera's far ring then leaves the
-#: chamber 2 cm past the stop.
+#: drifted 0.17 m sideways in 25 s, out of the chamber's bore). The camera's far ring then leaves
+#: the chamber 2 cm past the stop.
 PERCEPTION_TARGET_SIGHT_M = 0.02
 #: Travel (m) between the home end's landmark and a perception mission's final stop: the stop is
 #: inset from the launch end to where the far ring's light has left the pipe this much before it
-#: (``sight_inset`` with a negative clearance). At the default inset the landmark came 5.3 cm before
-#: the stop, and those 5 cm at crawl speed were dead-reckoned on a surge estimate 50–100 % off
-#: (home missed by 5–7 cm, docs/perception.md). The launch point moves with it (the same node).
+#: (``sight_inset`` with a negative clearance). At the default inset (0.115 m) the landmark came
+#: 3.5 cm before the stop, and those centimetres at crawl speed were dead-reckoned on a surge
+#: estimate 50–100 % off (home missed by 5–7 cm, docs/perception.md). The launch point moves with
+#: it (the same node).
 PERCEPTION_HOME_LANDMARK_LEAD_M = 0.01
 LOCALISATION = ("in-pipe", "suite", "perception")
 LOG_RATE_HZ = 50.0

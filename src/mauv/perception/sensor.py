@@ -102,8 +102,8 @@ One camera frame (every 1/rate_hz s)
 6. *Latency.* The fix of frame k (stamped with its frame time t_k) is delivered at frame
    k + ``latency_steps`` (default one frame), exactly as the position sensor delivers (a queue in
    the state); the estimator compensates the delay with its ``stamp``. ``count`` advances when the
-   delivered frame has a radial or an along fix (a landmark or a bound); ``reliable``, ``reason``, ``along_valid``,
-   ``along_std``, ``along_reason`` describe the frame that reached the output at this update;
+   delivered frame has a radial or an along fix (a landmark or a bound); ``reliable``, ``reason``,
+   ``along_valid``, ``along_std``, ``along_reason`` describe the frame that reached the output at this update;
    ``position``, ``stamp``, ``map_axis`` hold the last delivered fix, ``offset_measured`` the last
    radial one.
 
@@ -845,7 +845,8 @@ class StructuredLightFix(SensorBlock):
             position=jnp.zeros(3), offset=jnp.zeros(3), map_axis=jnp.zeros(3),
             stamp=jnp.zeros(()), count=jnp.zeros(()), reliable=jnp.zeros(()), reason=jnp.zeros((), jnp.int32),
             along_valid=jnp.zeros(()), along_std=jnp.zeros(()), along_reason=jnp.zeros((), jnp.int32),
-            along_bound=jnp.zeros(()), axis=self._nominal_axis(params), last_reliable=jnp.asarray(False), memory=fresh_memory(params),
+            along_bound=jnp.zeros(()), axis=self._nominal_axis(params), last_reliable=jnp.asarray(False),
+            memory=fresh_memory(params),
         )
 
     def step(self, params: StructuredLightParams, state: StructuredLightState, inputs, t):
@@ -888,7 +889,8 @@ class StructuredLightFix(SensorBlock):
             count=state.count + jnp.where(deliver, 1.0, 0.0),
             reliable=jnp.where(radial_ok, 1.0, 0.0), reason=qr[0],
             along_valid=jnp.where(ql[0], 1.0, 0.0), along_std=jnp.where(ql[0], qls[0], 0.0), along_reason=qlr[0],
-            along_bound=qb[0], axis=jnp.where(m["reliable"], m["axis"], state.axis), last_reliable=m["reliable"], memory=memory,
+            along_bound=qb[0], axis=jnp.where(m["reliable"], m["axis"], state.axis), last_reliable=m["reliable"],
+            memory=memory,
         )
         outputs = {
             "position": new.position, "attitude": jnp.zeros(4), "count": new.count, "stamp": new.stamp,
