@@ -22,7 +22,7 @@ from scipy.spatial.transform import Rotation
 import mauv  # noqa: F401  (float64)
 from mauv.core import quaternion as quat
 from mauv.core.block import Block
-from mauv.perception import camera, pose_common as pc, pose_study, sensor, synthetic
+from mauv.perception import camera, landmarks as lm, pose_common as pc, pose_study, sensor, synthetic
 from mauv.sim import runner
 from mauv.sim.system import System
 from mauv.world.geometry import WorldGeometry
@@ -259,12 +259,21 @@ def test_never_a_fix_in_a_reducer_box_or_beyond_a_pipe_end(lab_with_box, measure
     assert m["reason"][0] == sensor.ESTIMATE_NOT_STRAIGHT
     # ... unless a straight parallel to the measured axis lies within MATCH_DISTANCE_M of the
     # estimate: 0.1 m into the bend, with the right heading, the estimate matches main_1 and the
-    # radial fix is exact (its along component stays the estimate's); 0.5 m off the network it does not
+    # radial fix is exact; 0.5 m off the network it does not. Its along component is the one-sided
+    # bound of the light still all on main_1's wall (landmarks, step 6): the hull is at most where
+    # the far ring (0.045 + r/tan 35° ahead of the body origin, centred) would first leave the
+    # wall, on the bend's inner side √(2(R − r)τ + τ²) past the joint
     p_e = prims[0].end + np.array([0.1, 0.0, 0.0]) - _rot(q_t) @ T_BC
     far = p_e + np.array([0.0, 0.5, 0.0])
     m = _run(measure_batch, exact, np.stack([p_t, p_t]), np.stack([q_t, q_t]), np.stack([p_e, far]), np.stack([q_t, q_t]))
     assert m["reliable"][0] and m["primitive"][0] == 0
-    np.testing.assert_allclose(m["fix"][0], [p_e[0], p_t[1], p_t[2]], atol=2e-6)
+    np.testing.assert_allclose(m["fix"][0][1:], p_t[1:], atol=2e-6)
+    r, R, tau = 0.08, 0.24, lm.DEFAULT_CONSISTENCY_M
+    reach = 0.045 + r / math.tan(math.radians(35.0)) - math.sqrt(2 * (R - r) * tau + tau**2)
+    bound = prims[0].origin + (prims[0].length - reach) * prims[0].e1
+    assert m["along_bound"][0] > 0 and not m["along_valid"][0]
+    np.testing.assert_allclose(m["fix"][0][0], bound[0], atol=5e-4)
+    np.testing.assert_allclose(m["map_axis"][0], prims[0].e1, atol=1e-12)  # pointing ahead
     assert not m["reliable"][1] and m["reason"][1] == sensor.ESTIMATE_NOT_STRAIGHT
 
 
