@@ -258,20 +258,24 @@ def test_perception_localisation_swaps_in_the_structured_light_fix():
     assert "nav.pipe_radius" not in in_pipe.system.connections
     # and it is held behind the light the camera still sees ahead (one-sided bounds)
     assert nav.along_bound and c["nav.position_axis_bound"] == "position.along_bound"
-    # the target stop leaves the camera's light on the wall (sight_inset); the in-pipe one is the
-    # default inset, the whole hull inside the pipe
-    from mauv.mission.runner import PERCEPTION_RIG, PERCEPTION_TARGET_SIGHT_M
+    # the target stop leaves the camera's light on the wall, the home stop lies just past the end's
+    # landmark (sight_inset); the in-pipe ones are the default inset, the whole hull inside the pipe
+    from mauv.mission.runner import PERCEPTION_HOME_LANDMARK_LEAD_M, PERCEPTION_RIG, PERCEPTION_TARGET_SIGHT_M
     from mauv.perception.rig import load_rig
     from mauv.perception.sensor import sight_inset
 
-    def target_inset(mission):
-        ref = mission.reference
-        return float(np.linalg.norm(np.asarray(ref.position)[int(ref.target_index)]
-                                    - mission.world.node_position(mission.target)))
+    def insets(mission):
+        ref, world = mission.reference, mission.world
+        pos = np.asarray(ref.position)
+        return (float(np.linalg.norm(pos[int(ref.target_index)] - world.node_position(mission.target))),
+                float(np.linalg.norm(pos[int(ref.n) - 1] - world.node_position(mission.start))))
 
-    expected = sight_inset(load_rig(PERCEPTION_RIG), m.world, m.target, PERCEPTION_TARGET_SIGHT_M)
-    assert target_inset(m) == pytest.approx(expected) and expected > target_inset(in_pipe) + 0.05
-    assert target_inset(in_pipe) == pytest.approx(0.5 * in_pipe.route.hull_length + in_pipe.route.margin)
+    rig, hull_in = load_rig(PERCEPTION_RIG), 0.5 * in_pipe.route.hull_length + in_pipe.route.margin
+    target, home = insets(m)
+    assert target == pytest.approx(sight_inset(rig, m.world, m.target, PERCEPTION_TARGET_SIGHT_M))
+    assert home == pytest.approx(sight_inset(rig, m.world, m.start, -PERCEPTION_HOME_LANDMARK_LEAD_M))
+    assert target > hull_in + 0.05 and home > hull_in
+    assert insets(in_pipe) == pytest.approx((hull_in, hull_in))
     with pytest.raises(ValueError, match="allowed in-pipe, suite, perception"):
         prepare_mission("straight", "r1", localisation="sonar")
 
