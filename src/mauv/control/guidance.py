@@ -496,10 +496,12 @@ def guidance_step(params: GuidanceParams, state: GuidanceState, position, attitu
     v = jnp.where(d_stop > 0, jnp.maximum(v, jnp.minimum(params.creep_speed, hold)),
                   jnp.maximum(hold, -params.creep_speed))
     wary = final & (d_stop > 0) & (d_stop < budget)
-    # unconfirmed, the stop's distance is the estimate's: creep on at the creep speed rather than
-    # slow down by the hold law (a bounded estimate waits just before the end's landmark)
-    v = jnp.where(wary, jnp.where(confirmed, jnp.minimum(v, params.creep_speed), params.creep_speed), v)
-    v = jnp.where(searching, params.creep_speed, v)
+    # the blind creep onto the last stop (inside the budget or past it, unconfirmed): the stop's
+    # distance is the estimate's, so creep at the creep speed rather than slow down by the hold law
+    # (a bounded estimate waits just before the end's landmark); the surge loop's crawl floor too
+    blind = final & ~confirmed & (wary | searching)
+    v = jnp.where(wary, jnp.minimum(v, params.creep_speed), v)
+    v = jnp.where(blind, params.creep_speed, v)
     v = jnp.where(turning | done | ~valid, 0.0, v)
     surge = sign * v
 
@@ -562,7 +564,7 @@ def guidance_step(params: GuidanceParams, state: GuidanceState, position, attitu
         "turning": jnp.where(turning & ~release, 1.0, 0.0),
         "surge_hold": jnp.where(turning & ~release & ~done, params.turn_surge_hold, 0.0),
         # creeping onto the last stop on dead reckoning (item 4): the surge loop's crawl floor
-        "surge_crawl": jnp.where(final & ~confirmed & (wary | searching) & ~turning & ~done, params.crawl_floor, 0.0),
+        "surge_crawl": jnp.where(blind & ~turning & ~done, params.crawl_floor, 0.0),
         "heading_error": alpha,
         "rate_feedforward": omega_ff,
         "searching": jnp.where(searching & ~done, 1.0, 0.0),

@@ -511,9 +511,9 @@ class IBVSGuidance(Block):
     synthesise the camera frame; ``attitude`` (4, ekf.attitude), ``velocity`` (3, nav.velocity) —
     the estimates the law uses. Outputs (what :func:`mauv.control.modes.controller_system` reads
     from a guidance block, plus diagnostics): ``attitude_setpoint`` (4), ``surge_setpoint`` (m/s),
-    ``rate_feedforward`` (3, body rad/s), ``surge_hold`` (0), ``surge_crawl`` (0), ``stick`` (4, zeros), ``wrench`` (6,
-    zeros), ``features`` (2K), ``pose_estimate`` (4, ξ̂), ``velocity_command`` (4, v), ``reliable`` (0/1), ``reason``,
-    ``count``, ``stamp`` (s, exposure of the frame in use). ``latency_steps`` (static): frames
+    ``rate_feedforward`` (3, body rad/s), ``surge_hold`` (0), ``surge_crawl`` (0), ``stick`` (4,
+    zeros), ``wrench`` (6, zeros), ``features`` (2K), ``pose_estimate`` (4, ξ̂), ``velocity_command``
+    (4, v), ``reliable`` (0/1), ``reason``, ``count``, ``stamp`` (s, exposure of the frame in use). ``latency_steps`` (static): frames
     between exposure and use (default 1).
     """
 
@@ -581,7 +581,8 @@ class IBVSGuidance(Block):
         q_out = jnp.where(new.count > 0, new.q_sp, q_hold)
         outputs = {
             "attitude_setpoint": q_out, "surge_setpoint": new.surge, "rate_feedforward": new.ff,
-            "surge_hold": jnp.zeros(()), "surge_crawl": jnp.zeros(()), "stick": jnp.zeros(4), "wrench": jnp.zeros(6), "features": new.s,
+            "surge_hold": jnp.zeros(()), "surge_crawl": jnp.zeros(()), "stick": jnp.zeros(4), "wrench": jnp.zeros(6),
+            "features": new.s,
             "pose_estimate": new.xi,
             "velocity_command": new.v, "reliable": jnp.where(ok, 1.0, 0.0), "reason": qr[0].astype(float),
             "count": new.count, "stamp": last_ok,
